@@ -1,0 +1,19 @@
+//! Pose and camera math for anchorreg, written by hand and testable without any
+//! neural-network runtime.
+//!
+//! Conventions shared by the whole workspace:
+//! - `T_wc_i` is frame `i`'s camera-to-world pose.
+//! - The relative pose `T_ij = inv(T_wc_j) * T_wc_i` maps points of camera `i` into
+//!   camera `j`: `x_j = T_ij * x_i`.
+//! - A twist `xi` in se(3) is stored translation first, `xi = [v; omega]`, and pose
+//!   updates are applied by the right retraction `T * Exp(xi)`.
+
+pub mod camera;
+pub mod error;
+pub mod se3;
+pub mod so3;
+
+pub use camera::PinholeCamera;
+pub use error::GeometryError;
+pub use se3::{Se3, Twist};
+pub use so3::So3;
