@@ -10,8 +10,15 @@
 
 pub mod camera;
 pub mod error;
+pub mod kabsch;
+pub mod lm;
+pub mod metrics;
+pub mod quaternion;
+pub mod rot6d;
+pub mod sampson;
 pub mod se3;
 pub mod so3;
+pub mod sync;
 
 pub use camera::PinholeCamera;
 pub use error::GeometryError;
