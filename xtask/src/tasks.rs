@@ -1,0 +1,133 @@
+//! The commands that build, lint, test and benchmark the workspace.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+
+use crate::libtorch::Libtorch;
+
+/// The workspace root (the parent of this crate's directory).
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("xtask lives in the workspace")
+        .to_path_buf()
+}
+
+fn cargo() -> Command {
+    let mut command = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()));
+    command.current_dir(workspace_root());
+    command
+}
+
+/// A cargo command with the libtorch environment set.
+fn cargo_with_torch(torch: &Libtorch) -> Command {
+    let mut command = cargo();
+    command.envs(torch.env());
+    command
+}
+
+fn run(mut command: Command, what: &str) -> Result<()> {
+    eprintln!("==> {what}");
+    let status = command
+        .status()
+        .with_context(|| format!("cannot start: {what}"))?;
+    if !status.success() {
+        bail!("failed ({status}): {what}");
+    }
+    Ok(())
+}
+
+/// `cargo fmt --check` and clippy with `-D warnings` over every crate and target.
+pub fn lint() -> Result<()> {
+    let torch = Libtorch::ensure()?;
+    lint_with(&torch)
+}
+
+fn lint_with(torch: &Libtorch) -> Result<()> {
+    let mut fmt = cargo();
+    fmt.args(["fmt", "--all", "--check"]);
+    run(fmt, "cargo fmt --all --check")?;
+    let mut clippy = cargo_with_torch(torch);
+    clippy.args([
+        "clippy",
+        "--workspace",
+        "--all-targets",
+        "--",
+        "-D",
+        "warnings",
+    ]);
+    run(
+        clippy,
+        "cargo clippy --workspace --all-targets -- -D warnings",
+    )
+}
+
+/// Set-up, lint, then every test of the workspace (unit, integration, doc tests).
+pub fn test(with_lint: bool) -> Result<()> {
+    let torch = Libtorch::ensure()?;
+    if with_lint {
+        lint_with(&torch)?;
+    }
+    let mut test = cargo_with_torch(&torch);
+    test.args(["test", "--workspace"]);
+    run(test, "cargo test --workspace")
+}
+
+/// Criterion benchmarks: `(package, bench target)` for each name `cargo xtask bench` takes.
+const BENCHES: &[(&str, &str, &str)] = &[
+    ("kabsch", "anchorreg-geometry", "kabsch"),
+    ("sync", "anchorreg-geometry", "sync"),
+    ("sinkhorn", "anchorreg-matching", "sinkhorn"),
+    ("sinkhorn", "anchorreg-network", "sinkhorn_vs_libtorch"),
+    ("multimatch", "anchorreg-matching", "multimatch"),
+    ("load", "anchorreg-rgbd", "load"),
+    ("render", "anchorreg-rgbd", "render"),
+    ("network", "anchorreg-network", "network"),
+];
+
+/// Runs the benchmarks named `which` (or all), on two threads as recorded in the docs.
+pub fn bench(which: &str, criterion_args: &[String]) -> Result<()> {
+    let selected: Vec<_> = BENCHES
+        .iter()
+        .filter(|(name, ..)| which == "all" || *name == which)
+        .collect();
+    if selected.is_empty() {
+        let names: Vec<_> = BENCHES.iter().map(|(name, ..)| *name).collect();
+        bail!(
+            "unknown benchmark {which:?}; one of: all, {}",
+            names.join(", ")
+        );
+    }
+    let torch = Libtorch::ensure()?;
+    for (_, package, target) in selected {
+        let mut command = cargo_with_torch(&torch);
+        command
+            .env("RAYON_NUM_THREADS", "2")
+            .args(["bench", "-p", package, "--bench", target, "--"]);
+        command.args(criterion_args);
+        run(
+            command,
+            &format!("cargo bench -p {package} --bench {target}"),
+        )?;
+    }
+    Ok(())
+}
+
+/// Renders synthetic scenes with the release build of `anchorreg-render`.
+pub fn render(args: &[String]) -> Result<()> {
+    let mut command = cargo();
+    command.args([
+        "run",
+        "--release",
+        "--quiet",
+        "-p",
+        "anchorreg-rgbd",
+        "--bin",
+        "anchorreg-render",
+        "--",
+    ]);
+    command.args(args);
+    run(command, "anchorreg-render")
+}
