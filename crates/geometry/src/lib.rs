@@ -13,6 +13,7 @@ pub mod error;
 pub mod kabsch;
 pub mod lm;
 pub mod metrics;
+pub mod numdiff;
 pub mod quaternion;
 pub mod rot6d;
 pub mod sampson;
@@ -22,5 +23,5 @@ pub mod sync;
 
 pub use camera::PinholeCamera;
 pub use error::GeometryError;
-pub use se3::{Se3, Twist};
+pub use se3::{PoseGrad, Se3, Twist};
 pub use so3::So3;
