@@ -27,4 +27,66 @@ pub enum MatchingError {
         /// Which input is empty.
         what: &'static str,
     },
+    /// A value that must be strictly positive (a marginal entry) is zero or negative.
+    #[error("non-positive value {value} in {what} at index {index}")]
+    NonPositive {
+        /// Which input held the value.
+        what: &'static str,
+        /// Index of the first offending entry.
+        index: usize,
+        /// The offending value.
+        value: f64,
+    },
+    /// The row and column marginals of a transport problem carry different total mass.
+    #[error("marginal masses disagree: rows sum to {rows}, columns to {cols}")]
+    MarginalMassMismatch {
+        /// Sum of the row marginal.
+        rows: f64,
+        /// Sum of the column marginal.
+        cols: f64,
+    },
+    /// A parameter (iteration count, tolerance) is out of its valid range.
+    #[error("invalid parameter {what} = {value}")]
+    InvalidParameter {
+        /// Which parameter.
+        what: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// An iteration produced a non-finite state.
+    #[error("{what} became non-finite at iteration {iteration}")]
+    Diverged {
+        /// Which quantity.
+        what: &'static str,
+        /// Iteration at which it was detected.
+        iteration: usize,
+    },
+    /// An iterative linear solve did not reach its tolerance.
+    #[error("{what} did not converge: relative residual {residual} after {iterations} iterations")]
+    SolveFailed {
+        /// Which solve.
+        what: &'static str,
+        /// Iterations performed.
+        iterations: usize,
+        /// Final relative residual.
+        residual: f64,
+    },
+    /// An index into a point set or grid is out of range.
+    #[error("index {index} out of range in {what} (length {len})")]
+    IndexOutOfRange {
+        /// Which index set.
+        what: &'static str,
+        /// The offending index.
+        index: usize,
+        /// The length it indexes into.
+        len: usize,
+    },
+    /// The multi-matching universe is larger than any frame (or zero).
+    #[error("universe size {universe} invalid: frames have at most {largest_frame} points")]
+    InvalidUniverse {
+        /// Requested universe size `d`.
+        universe: usize,
+        /// Points in the largest frame.
+        largest_frame: usize,
+    },
 }
