@@ -1,0 +1,46 @@
+//! The error type of the trainer crate.
+
+/// Everything that can go wrong in the trainer, with context.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainerError {
+    /// A libtorch call failed.
+    #[error("libtorch error in {context}: {source}")]
+    Torch {
+        /// What was being done.
+        context: String,
+        /// The libtorch error.
+        source: tch::TchError,
+    },
+    /// A hand-written kernel rejected its input.
+    #[error("kernel {op} failed: {reason}")]
+    Kernel {
+        /// The bridged operation.
+        op: String,
+        /// Its error, as text.
+        reason: String,
+    },
+    /// Shapes that must agree do not.
+    #[error("shape mismatch in {what}: expected {expected:?}, got {got:?}")]
+    Shape {
+        /// Which tensor.
+        what: String,
+        /// The expected shape.
+        expected: Vec<i64>,
+        /// The shape received.
+        got: Vec<i64>,
+    },
+    /// A loss or gradient is NaN or infinite.
+    #[error("non-finite value in {what}")]
+    NonFinite {
+        /// Which value.
+        what: String,
+    },
+}
+
+impl TrainerError {
+    /// Wraps a libtorch error with what was being done.
+    pub fn torch(context: impl Into<String>) -> impl FnOnce(tch::TchError) -> Self {
+        let context = context.into();
+        move |source| Self::Torch { context, source }
+    }
+}

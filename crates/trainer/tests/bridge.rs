@@ -1,0 +1,193 @@
+//! The bridge against pure libtorch autograd on chains of tch and bridged ops.
+
+use anchorreg_trainer::{BridgedOp, HostTensor, Tape, TrainerError};
+use approx::assert_relative_eq;
+use tch::{Kind, Tensor};
+
+/// Row-wise softmax over the last axis of a 2-D tensor, written by hand.
+#[derive(Default)]
+struct RowSoftmax {
+    output: Option<HostTensor>,
+}
+
+impl BridgedOp for RowSoftmax {
+    fn name(&self) -> &str {
+        "row softmax"
+    }
+
+    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let x = &inputs[0];
+        let cols = x.shape[1] as usize;
+        let mut y = x.data.clone();
+        for row in y.chunks_mut(cols) {
+            let max = row.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let mut sum = 0.0;
+            for v in row.iter_mut() {
+                *v = (*v - max).exp();
+                sum += *v;
+            }
+            row.iter_mut().for_each(|v| *v /= sum);
+        }
+        let y = HostTensor::new(y, x.shape.clone())?;
+        self.output = Some(y.clone());
+        Ok(vec![y])
+    }
+
+    fn backward(&self, output_grads: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let y = self.output.as_ref().expect("forward ran");
+        let g = &output_grads[0];
+        let cols = y.shape[1] as usize;
+        let mut dx = vec![0.0; y.data.len()];
+        for ((dx_row, y_row), g_row) in dx
+            .chunks_mut(cols)
+            .zip(y.data.chunks(cols))
+            .zip(g.data.chunks(cols))
+        {
+            let dot: f64 = y_row.iter().zip(g_row).map(|(a, b)| a * b).sum();
+            for c in 0..cols {
+                dx_row[c] = y_row[c] * (g_row[c] - dot);
+            }
+        }
+        Ok(vec![HostTensor::new(dx, y.shape.clone())?])
+    }
+}
+
+/// `y = a * b` elementwise, two inputs.
+struct Product {
+    inputs: Vec<HostTensor>,
+}
+
+impl BridgedOp for Product {
+    fn name(&self) -> &str {
+        "product"
+    }
+
+    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        self.inputs = inputs.to_vec();
+        let data = inputs[0]
+            .data
+            .iter()
+            .zip(&inputs[1].data)
+            .map(|(a, b)| a * b)
+            .collect();
+        Ok(vec![HostTensor::new(data, inputs[0].shape.clone())?])
+    }
+
+    fn backward(&self, g: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let ga = g[0]
+            .data
+            .iter()
+            .zip(&self.inputs[1].data)
+            .map(|(g, b)| g * b)
+            .collect();
+        let gb = g[0]
+            .data
+            .iter()
+            .zip(&self.inputs[0].data)
+            .map(|(g, a)| g * a)
+            .collect();
+        Ok(vec![
+            HostTensor::new(ga, self.inputs[0].shape.clone())?,
+            HostTensor::new(gb, self.inputs[1].shape.clone())?,
+        ])
+    }
+}
+
+fn values(t: &Tensor) -> Vec<f64> {
+    Vec::<f64>::try_from(t.to_kind(Kind::Double).contiguous().view([-1])).unwrap()
+}
+
+fn params() -> (Tensor, Tensor) {
+    tch::manual_seed(7);
+    let w = Tensor::randn([3, 4], (Kind::Double, tch::Device::Cpu)).set_requires_grad(true);
+    let b = Tensor::randn([3, 4], (Kind::Double, tch::Device::Cpu)).set_requires_grad(true);
+    (w, b)
+}
+
+/// bridged softmax -> tch op -> bridged product (reusing an earlier value) -> bridged
+/// softmax -> loss that also reads a parameter directly.
+#[test]
+fn chained_bridged_ops_match_pure_autograd() {
+    let (w, b) = params();
+    let target = Tensor::from_slice(&[0.1f64, 0.7, 0.1, 0.1]).view([1, 4]);
+
+    // Pure libtorch reference.
+    let a = (&w * 2.0 + &b).softmax(-1, Kind::Double);
+    let c = a.tanh() * 3.0;
+    let d = &c * &a;
+    let e = d.softmax(-1, Kind::Double);
+    let loss_ref =
+        (&e - &target).pow_tensor_scalar(2).sum(Kind::Double) + (&w * &b).sum(Kind::Double);
+    let reference = Tensor::run_backward(&[&loss_ref], &[&w, &b], false, false);
+
+    // The same chain with three bridged ops.
+    let (w2, b2) = params();
+    let mut tape = Tape::new();
+    let x = &w2 * 2.0 + &b2;
+    let a = tape
+        .apply(Box::new(RowSoftmax::default()), &[&x])
+        .unwrap()
+        .remove(0);
+    let c = a.tanh() * 3.0;
+    let d = tape
+        .apply(Box::new(Product { inputs: vec![] }), &[&c, &a])
+        .unwrap()
+        .remove(0);
+    let e = tape
+        .apply(Box::new(RowSoftmax::default()), &[&d])
+        .unwrap()
+        .remove(0);
+    let loss =
+        (&e - &target).pow_tensor_scalar(2).sum(Kind::Double) + (&w2 * &b2).sum(Kind::Double);
+    assert_eq!(tape.len(), 3);
+    assert_relative_eq!(
+        loss.double_value(&[]),
+        loss_ref.double_value(&[]),
+        epsilon = 1e-12
+    );
+    let bridged = tape.backward(&loss, &[w2, b2]).unwrap();
+
+    for (got, want) in bridged.iter().zip(&reference) {
+        for (g, r) in values(got).iter().zip(values(want)) {
+            assert_relative_eq!(*g, r, epsilon = 1e-12, max_relative = 1e-10);
+        }
+    }
+}
+
+#[test]
+fn a_parameter_the_loss_does_not_reach_gets_zero_gradient() {
+    let (w, b) = params();
+    let mut tape = Tape::new();
+    let a = tape
+        .apply(Box::new(RowSoftmax::default()), &[&w])
+        .unwrap()
+        .remove(0);
+    let loss = a.select(1, 0).sum(Kind::Double);
+    let grads = tape.backward(&loss, &[w, b]).unwrap();
+    assert!(values(&grads[0]).iter().any(|v| v.abs() > 1e-6));
+    assert!(values(&grads[1]).iter().all(|v| *v == 0.0));
+}
+
+#[test]
+fn a_backward_that_returns_the_wrong_shape_is_an_error() {
+    struct Broken;
+    impl BridgedOp for Broken {
+        fn name(&self) -> &str {
+            "broken"
+        }
+        fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+            Ok(vec![inputs[0].clone()])
+        }
+        fn backward(&self, _: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+            Ok(vec![HostTensor::zeros(&[1])])
+        }
+    }
+    let (w, _) = params();
+    let mut tape = Tape::new();
+    let y = tape.apply(Box::new(Broken), &[&w]).unwrap().remove(0);
+    let loss = y.sum(Kind::Double);
+    assert!(matches!(
+        tape.backward(&loss, &[w]),
+        Err(TrainerError::Shape { .. })
+    ));
+}
