@@ -1,0 +1,260 @@
+//! The anchor-aware self-attention producing `Z_i` (paper, Pixel Level Matching).
+//!
+//! For tokens `x_p` (rows of `X`, `d` channels) with distance embeddings `r_p`,
+//!
+//! ```text
+//! q_p = x_p W_Q + r_p W_R,   k_q = x_q W_K + r_q W_R,   v_q = x_q W_V
+//! e_pq = q_p . k_q / sqrt(d),   a_pq = softmax_q(e_pq),   z_p = x_p + sum_q a_pq v_q
+//! ```
+//!
+//! (the residual `x_p +` is a configuration switch; without distance embedding, the ablation
+//! `Ours-DE`, the `r W_R` terms are omitted). Two kernels evaluate `sum_q a_pq v_q`:
+//! - [`softmax_attention`]: the exact row-wise softmax, memory `O(L^2)` per frame; for the
+//!   token sets of the windows around anchors.
+//! - [`linear_attention`]: LoFTR's linear attention, which replaces `exp(q.k / sqrt(d))` by
+//!   `phi(q) . phi(k)` with `phi(x) = elu(x) + 1`, so that
+//!   `z_p = phi(q_p) (sum_q phi(k_q) v_q^T) / (phi(q_p) . sum_q phi(k_q))`; memory `O(L d)`,
+//!   for all pixels of a 1/2-resolution map.
+//!
+//! Both are equivariant to permutations of the tokens. Keys can be masked out (padding).
+
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+use crate::config::AttentionConfig;
+use crate::tensor_util::{ensure_float, ensure_shape};
+use crate::{NetworkError, Result};
+
+/// The projections `W_Q`, `W_K`, `W_V` and (with distance embedding) `W_R`.
+#[derive(Debug)]
+pub struct AnchorAttention {
+    query: nn::Linear,
+    key: nn::Linear,
+    value: nn::Linear,
+    distance: Option<nn::Linear>,
+    dim: i64,
+    embedding_dim: i64,
+    config: AttentionConfig,
+}
+
+fn projection(p: nn::Path, c_in: i64, c_out: i64) -> nn::Linear {
+    let config = nn::LinearConfig {
+        bias: false,
+        ..Default::default()
+    };
+    nn::linear(p, c_in, c_out, config)
+}
+
+/// Builds the attention over `dim`-channel tokens on `p` (`query`, `key`, `value` and, when
+/// the configuration enables the distance embedding, `distance`; all `.weight` of shape
+/// `[out, in]`, no biases).
+pub fn anchor_attention(p: &nn::Path, dim: i64, config: &AttentionConfig) -> AnchorAttention {
+    AnchorAttention {
+        query: projection(p / "query", dim, dim),
+        key: projection(p / "key", dim, dim),
+        value: projection(p / "value", dim, dim),
+        distance: config
+            .distance_embedding
+            .then(|| projection(p / "distance", config.embedding_dim, dim)),
+        dim,
+        embedding_dim: config.embedding_dim,
+        config: config.clone(),
+    }
+}
+
+/// Exact attention: `softmax(q k^T / sqrt(d)) v` over `[B, L, d]` tensors, keys where
+/// `key_valid [B, L]` (boolean) is false excluded. Every batch entry needs a valid key.
+pub fn softmax_attention(q: &Tensor, k: &Tensor, v: &Tensor, key_valid: Option<&Tensor>) -> Tensor {
+    let d = q.size()[2] as f64;
+    let scores = q.matmul(&k.transpose(1, 2)) / d.sqrt();
+    let scores = match key_valid {
+        Some(valid) => scores.masked_fill(&valid.logical_not().unsqueeze(1), f64::NEG_INFINITY),
+        None => scores,
+    };
+    scores.softmax(-1, Kind::Float).matmul(v)
+}
+
+/// Linear attention (LoFTR, `phi(x) = elu(x) + 1`) over `[B, L, d]` tensors, keys where
+/// `key_valid [B, L]` (boolean) is false excluded. Every batch entry needs a valid key.
+pub fn linear_attention(q: &Tensor, k: &Tensor, v: &Tensor, key_valid: Option<&Tensor>) -> Tensor {
+    let phi_q = q.elu() + 1.0;
+    let phi_k = k.elu() + 1.0;
+    let phi_k = match key_valid {
+        Some(valid) => phi_k * valid.to_kind(Kind::Float).unsqueeze(-1),
+        None => phi_k,
+    };
+    // Dividing the values by L before the sum and multiplying back keeps the [d, d] sums of
+    // large maps in a comfortable f32 range (as LoFTR does).
+    let length = v.size()[1] as f64;
+    let kv = phi_k.transpose(1, 2).matmul(&(v / length));
+    let k_sum = phi_k.sum_dim_intlist([1].as_slice(), true, Kind::Float);
+    let normaliser = (&phi_q * k_sum).sum_dim_intlist([-1].as_slice(), true, Kind::Float);
+    phi_q.matmul(&kv) * length / normaliser.clamp_min(1e-12)
+}
+
+impl AnchorAttention {
+    /// Channels of the tokens.
+    pub fn dim(&self) -> i64 {
+        self.dim
+    }
+
+    /// Whether the distance embedding enters the queries and keys.
+    pub fn uses_distance_embedding(&self) -> bool {
+        self.distance.is_some()
+    }
+
+    /// Attends over `tokens [B, L, d]` with `embedding [B, L, E]` (required exactly when the
+    /// distance embedding is enabled) and optional `key_valid [B, L]` (boolean or 0/1). The
+    /// kernel follows the configured mode for `L` tokens.
+    pub fn forward(
+        &self,
+        tokens: &Tensor,
+        embedding: Option<&Tensor>,
+        key_valid: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let length = tokens.size().get(1).copied().unwrap_or(0);
+        let softmax = self
+            .config
+            .mode
+            .uses_softmax(usize::try_from(length).unwrap_or(0));
+        self.forward_with_kernel(tokens, embedding, key_valid, softmax)
+    }
+
+    /// [`Self::forward`] with the kernel chosen by the caller: exact softmax when `softmax`,
+    /// linear attention otherwise.
+    pub fn forward_with_kernel(
+        &self,
+        tokens: &Tensor,
+        embedding: Option<&Tensor>,
+        key_valid: Option<&Tensor>,
+        softmax: bool,
+    ) -> Result<Tensor> {
+        ensure_shape(tokens, "tokens", &[None, None, Some(self.dim)])?;
+        ensure_float(tokens, "tokens")?;
+        let size = tokens.size();
+        let (b, l) = (size[0], size[1]);
+        if b == 0 || l == 0 {
+            return Err(NetworkError::InputShape {
+                name: "tokens",
+                found: size,
+                expected: format!("[B >= 1, L >= 1, {}]", self.dim),
+            });
+        }
+        let device = self.query.ws.device();
+        let x = tokens.to_device(device).to_kind(Kind::Float);
+        let key_valid = match key_valid {
+            Some(valid) => {
+                ensure_shape(valid, "key_valid", &[Some(b), Some(l)])?;
+                let valid = valid.to_device(device).to_kind(Kind::Bool);
+                let per_row = valid.sum_dim_intlist([1].as_slice(), false, Kind::Int64);
+                let empty = per_row.eq(0).nonzero();
+                if empty.size()[0] > 0 {
+                    return Err(NetworkError::InputValue {
+                        name: "key_valid",
+                        reason: format!(
+                            "batch entry {} has no valid key",
+                            empty.int64_value(&[0, 0])
+                        ),
+                    });
+                }
+                Some(valid)
+            }
+            None => None,
+        };
+        let mut q = x.apply(&self.query);
+        let mut k = x.apply(&self.key);
+        let v = x.apply(&self.value);
+        match (&self.distance, embedding) {
+            (Some(w_r), Some(r)) => {
+                ensure_shape(
+                    r,
+                    "embedding",
+                    &[Some(b), Some(l), Some(self.embedding_dim)],
+                )?;
+                ensure_float(r, "embedding")?;
+                let rw = r.to_device(device).to_kind(Kind::Float).apply(w_r);
+                q += &rw;
+                k += rw;
+            }
+            (None, None) => {}
+            (Some(_), None) => {
+                return Err(NetworkError::InputValue {
+                    name: "embedding",
+                    reason: "the distance embedding is enabled but none was given".to_string(),
+                });
+            }
+            (None, Some(_)) => {
+                return Err(NetworkError::InputValue {
+                    name: "embedding",
+                    reason: "given, but the distance embedding is disabled (Ours-DE)".to_string(),
+                });
+            }
+        }
+        let attended = if softmax {
+            softmax_attention(&q, &k, &v, key_valid.as_ref())
+        } else {
+            linear_attention(&q, &k, &v, key_valid.as_ref())
+        };
+        Ok(if self.config.residual {
+            x + attended
+        } else {
+            attended
+        })
+    }
+
+    /// The value projection applied to `x [.., d]` (used by tests and diagnostics).
+    pub fn project_values(&self, x: &Tensor) -> Tensor {
+        self.value.forward(x)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    fn randn(shape: &[i64]) -> Tensor {
+        Tensor::randn(shape, (Kind::Float, Device::Cpu))
+    }
+
+    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
+        (a - b).abs().max().double_value(&[])
+    }
+
+    #[test]
+    fn softmax_kernel_matches_explicit_loop() {
+        tch::manual_seed(3);
+        let (q, k, v) = (randn(&[1, 4, 8]), randn(&[1, 4, 8]), randn(&[1, 4, 8]));
+        let out = softmax_attention(&q, &k, &v, None);
+        for p in 0..4 {
+            let e = (k.get(0).matmul(&q.get(0).get(p)) / 8f64.sqrt()).softmax(0, Kind::Float);
+            let z = e.unsqueeze(0).matmul(&v.get(0)).squeeze_dim(0);
+            assert!(max_abs_diff(&z, &out.get(0).get(p)) < 1e-5);
+        }
+    }
+
+    #[test]
+    fn masked_keys_do_not_contribute() {
+        tch::manual_seed(4);
+        let (q, k, v) = (randn(&[2, 5, 8]), randn(&[2, 5, 8]), randn(&[2, 5, 8]));
+        let valid =
+            Tensor::from_slice(&[true, true, false, true, false, true, true, true, true, true])
+                .view([2, 5]);
+        for kernel in [softmax_attention, linear_attention] {
+            let masked = kernel(&q, &k, &v, Some(&valid));
+            // Changing the masked keys and values changes nothing.
+            let noise = randn(&[2, 5, 8]) * valid.logical_not().to_kind(Kind::Float).unsqueeze(-1);
+            let again = kernel(&q, &(&k + &noise), &(&v + &noise), Some(&valid));
+            assert!(max_abs_diff(&masked, &again) < 1e-5);
+        }
+    }
+
+    #[test]
+    fn linear_kernel_is_a_convex_combination_of_values() {
+        tch::manual_seed(5);
+        let (q, k) = (randn(&[1, 6, 4]), randn(&[1, 6, 4]));
+        let v = Tensor::ones([1, 6, 4], (Kind::Float, Device::Cpu)) * 3.0;
+        let out = linear_attention(&q, &k, &v, None);
+        assert!(max_abs_diff(&out, &v) < 1e-5);
+    }
+}

@@ -1,0 +1,203 @@
+//! The anchor point distance embedding `r_p` (paper, Pixel Level Matching).
+//!
+//! For a pixel `p` with back-projected point `x_p` in its frame's camera coordinates and the
+//! frame's anchor points `a_1..a_K` (same coordinates),
+//!
+//! ```text
+//! rho_p = (1/K) sum_k |x_p - a_k|
+//! r_p[2i]   = sin(rho_p / sigma_d * omega_i)
+//! r_p[2i+1] = cos(rho_p / sigma_d * omega_i),     omega_i = 10000^(-2i/E)
+//! ```
+//!
+//! the sinusoidal encoding of Vaswani et al. applied to `rho_p / sigma_d` (as GeoTransformer
+//! applies it to pairwise distances). `rho_p` only involves distances inside one frame, so
+//! `r_p` is invariant to any rigid motion of the frame's points and anchors together. Pixels
+//! without a valid point get `r_p = 0`; invalid anchors are left out of the mean.
+
+use tch::{Kind, Tensor};
+
+use crate::tensor_util::{ensure_float, ensure_shape};
+use crate::{NetworkError, Result};
+
+/// Back-projected points and anchors of a batch of frames, all in each frame's own camera
+/// coordinates (metres).
+#[derive(Debug, Clone, Copy)]
+pub struct AnchorGeometry<'a> {
+    /// `[N, 3, h, w]`: the 3D point of every pixel of the 1/2-resolution grid (any value where
+    /// `point_valid` is false).
+    pub points: &'a Tensor,
+    /// `[N, h, w]`, boolean or 0/1: which pixels have a point (valid depth). `None`: all.
+    pub point_valid: Option<&'a Tensor>,
+    /// `[N, K, 3]`: the anchor points of each frame.
+    pub anchors: &'a Tensor,
+    /// `[N, K]`, boolean or 0/1: which anchors exist (frames may have fewer than `K`).
+    /// `None`: all.
+    pub anchor_valid: Option<&'a Tensor>,
+}
+
+/// Validated, flattened form of [`AnchorGeometry`]: `points [N, P, 3]`, `point_valid [N, P]`
+/// (float 0/1), `anchors [N, K, 3]`, `anchor_valid [N, K]` (float 0/1).
+#[derive(Debug)]
+pub(crate) struct FlatGeometry {
+    pub points: Tensor,
+    pub point_valid: Tensor,
+    pub anchors: Tensor,
+    pub anchor_valid: Tensor,
+}
+
+impl AnchorGeometry<'_> {
+    /// Checks shapes against `frames` frames of an `h x w` grid, flattens the grid and moves
+    /// everything to `device`.
+    pub(crate) fn flatten(
+        &self,
+        frames: i64,
+        h: i64,
+        w: i64,
+        device: tch::Device,
+    ) -> Result<FlatGeometry> {
+        ensure_shape(
+            self.points,
+            "points",
+            &[Some(frames), Some(3), Some(h), Some(w)],
+        )?;
+        ensure_float(self.points, "points")?;
+        ensure_shape(self.anchors, "anchors", &[Some(frames), None, Some(3)])?;
+        ensure_float(self.anchors, "anchors")?;
+        let k = self.anchors.size()[1];
+        let point_valid = match self.point_valid {
+            Some(v) => {
+                ensure_shape(v, "point_valid", &[Some(frames), Some(h), Some(w)])?;
+                v.to_device(device).to_kind(Kind::Bool).to_kind(Kind::Float)
+            }
+            None => Tensor::ones([frames, h, w], (Kind::Float, device)),
+        };
+        let anchor_valid = match self.anchor_valid {
+            Some(v) => {
+                ensure_shape(v, "anchor_valid", &[Some(frames), Some(k)])?;
+                v.to_device(device).to_kind(Kind::Bool).to_kind(Kind::Float)
+            }
+            None => Tensor::ones([frames, k], (Kind::Float, device)),
+        };
+        Ok(FlatGeometry {
+            points: self
+                .points
+                .to_device(device)
+                .to_kind(Kind::Float)
+                .view([frames, 3, h * w])
+                .permute([0, 2, 1]),
+            point_valid: point_valid.view([frames, h * w]),
+            anchors: self.anchors.to_device(device).to_kind(Kind::Float),
+            anchor_valid,
+        })
+    }
+}
+
+/// `rho_p`: the mean distance of each point to the valid anchors of its frame.
+///
+/// `points [N, P, 3]`, `anchors [N, K, 3]`, `anchor_valid [N, K]` (float 0/1); returns
+/// `[N, P]`. Errors when a frame has no valid anchor.
+pub fn anchor_mean_distance(
+    points: &Tensor,
+    anchors: &Tensor,
+    anchor_valid: &Tensor,
+) -> Result<Tensor> {
+    let n = points.size().first().copied().unwrap_or(0);
+    ensure_shape(points, "points", &[Some(n), None, Some(3)])?;
+    ensure_shape(anchors, "anchors", &[Some(n), None, Some(3)])?;
+    let k = anchors.size()[1];
+    ensure_shape(anchor_valid, "anchor_valid", &[Some(n), Some(k)])?;
+    let counts = anchor_valid.sum_dim_intlist([1].as_slice(), false, Kind::Float);
+    let empty = counts.le(0.5).nonzero();
+    if empty.size()[0] > 0 {
+        return Err(NetworkError::InputValue {
+            name: "anchor_valid",
+            reason: format!("frame {} has no valid anchor", empty.int64_value(&[0, 0])),
+        });
+    }
+    // |p - a|^2 = |p|^2 + |a|^2 - 2 p.a keeps memory at N*P*K instead of N*P*K*3.
+    let pp = points
+        .square()
+        .sum_dim_intlist([-1].as_slice(), true, Kind::Float);
+    let aa = anchors
+        .square()
+        .sum_dim_intlist([-1].as_slice(), false, Kind::Float);
+    let cross = points.matmul(&anchors.transpose(1, 2));
+    let dist = (pp + aa.unsqueeze(1) - cross * 2.0).clamp_min(1e-12).sqrt();
+    let weighted =
+        (dist * anchor_valid.unsqueeze(1)).sum_dim_intlist([-1].as_slice(), false, Kind::Float);
+    Ok(weighted / counts.unsqueeze(1))
+}
+
+/// The sinusoidal encoding of `x` (any shape `S`) with `dim` channels: `[S.., dim]`, sine and
+/// cosine of each frequency interleaved.
+pub fn sinusoidal_encoding(x: &Tensor, dim: i64) -> Tensor {
+    let half = dim / 2;
+    let device = x.device();
+    let i = Tensor::arange(half, (Kind::Float, device));
+    let omega = (i * (-2.0 * 10000f64.ln() / dim as f64)).exp();
+    let angles = x.to_kind(Kind::Float).unsqueeze(-1) * omega;
+    let mut shape = x.size();
+    shape.push(dim);
+    Tensor::stack(&[angles.sin(), angles.cos()], -1).reshape(shape)
+}
+
+/// `r_p` for flattened geometry: `[N, P, dim]`, zero where the point is invalid.
+pub(crate) fn distance_embedding(
+    geometry: &FlatGeometry,
+    sigma_d: &Tensor,
+    dim: i64,
+) -> Result<Tensor> {
+    let rho = anchor_mean_distance(&geometry.points, &geometry.anchors, &geometry.anchor_valid)?;
+    let encoding = sinusoidal_encoding(&(rho / sigma_d), dim);
+    Ok(encoding * geometry.point_valid.unsqueeze(-1))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn mean_distance_matches_hand_computation() {
+        let points = Tensor::from_slice(&[0.0f32, 0.0, 0.0, 3.0, 4.0, 0.0]).view([1, 2, 3]);
+        let anchors =
+            Tensor::from_slice(&[3.0f32, 4.0, 0.0, 0.0, 0.0, 1.0, 9.0, 9.0, 9.0]).view([1, 3, 3]);
+        let valid = Tensor::from_slice(&[1.0f32, 1.0, 0.0]).view([1, 3]);
+        let rho = anchor_mean_distance(&points, &anchors, &valid).unwrap();
+        let rho: Vec<f32> = Vec::try_from(rho.flatten(0, -1)).unwrap();
+        approx::assert_relative_eq!(rho[0], 3.0, epsilon = 1e-5);
+        approx::assert_relative_eq!(rho[1], (0.0 + 26f32.sqrt()) / 2.0, epsilon = 1e-5);
+    }
+
+    #[test]
+    fn frame_without_anchors_is_rejected() {
+        let points = Tensor::zeros([2, 4, 3], (Kind::Float, Device::Cpu));
+        let anchors = Tensor::ones([2, 3, 3], (Kind::Float, Device::Cpu));
+        let valid = Tensor::from_slice(&[1.0f32, 1.0, 1.0, 0.0, 0.0, 0.0]).view([2, 3]);
+        match anchor_mean_distance(&points, &anchors, &valid) {
+            Err(NetworkError::InputValue { name, reason }) => {
+                assert_eq!(name, "anchor_valid");
+                assert!(reason.contains("frame 1"), "{reason}");
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+
+    #[test]
+    fn encoding_of_zero_is_alternating_zero_one() {
+        let x = Tensor::zeros([2], (Kind::Float, Device::Cpu));
+        let e = sinusoidal_encoding(&x, 6);
+        assert_eq!(e.size(), vec![2, 6]);
+        let v: Vec<f32> = Vec::try_from(e.get(0)).unwrap();
+        assert_eq!(v, vec![0.0, 1.0, 0.0, 1.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn encoding_lowest_frequency_is_sin_cos_of_x() {
+        let x = Tensor::from_slice(&[0.7f32]);
+        let v: Vec<f32> = Vec::try_from(sinusoidal_encoding(&x, 4).get(0)).unwrap();
+        approx::assert_relative_eq!(v[0], 0.7f32.sin(), epsilon = 1e-6);
+        approx::assert_relative_eq!(v[1], 0.7f32.cos(), epsilon = 1e-6);
+        approx::assert_relative_eq!(v[2], (0.7f32 / 100.0).sin(), epsilon = 1e-6);
+    }
+}
