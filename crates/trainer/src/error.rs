@@ -29,6 +29,20 @@ pub enum TrainerError {
         /// The shape received.
         got: Vec<i64>,
     },
+    /// A configuration value is out of range or a config file is malformed.
+    #[error("invalid configuration: {reason}")]
+    Config {
+        /// What is wrong, naming the field or file.
+        reason: String,
+    },
+    /// A file could not be read or written.
+    #[error("I/O error on {path}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
     /// A loss or gradient is NaN or infinite.
     #[error("non-finite value in {what}")]
     NonFinite {

@@ -1,8 +1,12 @@
 //! The anchorreg pipeline over libtorch: it joins the hand-written kernels of the
 //! geometry and matching crates to the network's autograd graph through [`bridge`].
 
+pub mod adam;
 pub mod bridge;
+pub mod config;
 pub mod error;
 
+pub use adam::Adam;
 pub use bridge::{BridgedOp, HostTensor, Tape};
+pub use config::{Components, Method, TrainConfig};
 pub use error::TrainerError;

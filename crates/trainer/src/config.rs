@@ -1,0 +1,343 @@
+//! The training configuration: the paper's defaults, a CPU preset, ablation switches and
+//! the baseline modes, read from and written to TOML.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::TrainerError;
+
+/// Which method is trained: the paper's, or one of the SyncMatch-style baselines of its
+/// comparison (paper, "Adding Modules to Other Methods").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// The paper's method, with the components enabled in [`Components`].
+    Ours,
+    /// SyncMatch: nearest-neighbour matches with Lowe-ratio weights, weighted Procrustes
+    /// on randomized subsets, synchronization, registration loss.
+    SyncMatch,
+    /// SyncMatch with its pose block replaced by the GRU + synchronization block.
+    SyncMatchPe,
+    /// SyncMatch with the geometric (Sampson) cost added to its matching.
+    SyncMatchGc,
+    /// SyncMatch with the distance embedding and the spatial-coherence cost, using about
+    /// 50 ground-truth anchors (only the inner iteration runs).
+    SyncMatchDeSc,
+}
+
+/// One switch per paper component, for the ablation table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Components {
+    /// Anchor point distance embedding in the attention (DE).
+    pub distance_embedding: bool,
+    /// Spatial-coherence cost in the pixel matching (SC).
+    pub spatial_coherence: bool,
+    /// Geometric (Sampson) cost in the pixel matching (GC).
+    pub geometric_cost: bool,
+    /// The pose block: GRU update + synchronization (PE). Off: weighted Kabsch only.
+    pub pose_block: bool,
+}
+
+impl Components {
+    /// Every component on.
+    pub const ALL: Components = Components {
+        distance_embedding: true,
+        spatial_coherence: true,
+        geometric_cost: true,
+        pose_block: true,
+    };
+}
+
+/// Input data and clip sampling.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// Dataset directory; `None` renders synthetic scenes into `synthetic_dir`.
+    pub dataset: Option<String>,
+    /// Where synthetic training scenes are rendered (and reused when present).
+    pub synthetic_dir: String,
+    /// Number of synthetic scenes rendered for training.
+    pub synthetic_scenes: usize,
+    /// Frames per synthetic scene.
+    pub synthetic_frames: usize,
+    /// Views per training clip (paper: 6).
+    pub views: usize,
+    /// Frames between consecutive views of a clip (paper: 20).
+    pub frame_gap: usize,
+    /// Square input size in pixels after centre crop and resize (paper: 256).
+    pub image_size: u32,
+    /// Depth beyond this range (metres) is treated as invalid.
+    pub max_depth: f32,
+}
+
+/// The matching and pose-refinement iterations.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// Outer iterations (anchor learning + inner loop) per batch (paper: 3).
+    pub outer_iterations: usize,
+    /// Inner iterations (pixel matching + pose update) per outer iteration (paper: 20).
+    pub inner_iterations: usize,
+    /// Training steps of anchor learning only, before pixel matching and pose estimation
+    /// join in (the paper's warm-up).
+    pub anchor_warmup_steps: usize,
+    /// Universe size of the multi-matching factorization.
+    pub universe_size: usize,
+    /// Anchors kept per clip (paper: about 50).
+    pub max_anchors: usize,
+    /// Side of the square matching window around each anchor, in fine pixels.
+    pub window: usize,
+    /// Sinkhorn iterations of the coarse matching.
+    pub coarse_sinkhorn_iterations: usize,
+    /// Sinkhorn iterations of the pixel matching.
+    pub fine_sinkhorn_iterations: usize,
+    /// Weight decay of the per-iteration registration loss: `decay^(T - t)`.
+    pub loss_decay: f64,
+    /// Weight of the cycle-consistency loss.
+    pub cycle_weight: f64,
+    /// Random probe vectors of the stochastic cycle-consistency estimate (0: exact).
+    pub cycle_probes: usize,
+}
+
+/// Optimizer, schedule and bookkeeping.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimConfig {
+    /// Adam learning rate (paper: 5e-4).
+    pub learning_rate: f64,
+    /// Adam betas (paper: 0.9, 0.99).
+    pub betas: [f64; 2],
+    /// Adam epsilon.
+    pub epsilon: f64,
+    /// Gradient-norm clip (0: none).
+    pub grad_clip: f64,
+    /// Training steps.
+    pub steps: usize,
+    /// Validate every this many steps.
+    pub validate_every: usize,
+    /// Write a checkpoint every this many steps.
+    pub checkpoint_every: usize,
+    /// Seed of every random choice of the run.
+    pub seed: u64,
+}
+
+/// A whole training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The method trained.
+    pub method: Method,
+    /// The components of the paper's method that are on.
+    pub components: Components,
+    /// Data.
+    pub data: DataConfig,
+    /// Matching and pose refinement.
+    pub pipeline: PipelineConfig,
+    /// Optimizer and schedule.
+    pub optim: OptimConfig,
+}
+
+impl TrainConfig {
+    /// The paper's settings: 6 views 20 frames apart at 256x256, Adam with learning rate
+    /// 5e-4 and betas (0.9, 0.99), 3 outer and 20 inner iterations.
+    pub fn paper() -> Self {
+        Self {
+            method: Method::Ours,
+            components: Components::ALL,
+            data: DataConfig {
+                dataset: None,
+                synthetic_dir: "out/synthetic-train".into(),
+                synthetic_scenes: 64,
+                synthetic_frames: 200,
+                views: 6,
+                frame_gap: 20,
+                image_size: 256,
+                max_depth: 6.0,
+            },
+            pipeline: PipelineConfig {
+                outer_iterations: 3,
+                inner_iterations: 20,
+                anchor_warmup_steps: 200,
+                universe_size: 64,
+                max_anchors: 50,
+                window: 7,
+                coarse_sinkhorn_iterations: 100,
+                fine_sinkhorn_iterations: 50,
+                loss_decay: 0.8,
+                cycle_weight: 0.1,
+                cycle_probes: 0,
+            },
+            optim: OptimConfig {
+                learning_rate: 5e-4,
+                betas: [0.9, 0.99],
+                epsilon: 1e-8,
+                grad_clip: 1.0,
+                steps: 100_000,
+                validate_every: 1000,
+                checkpoint_every: 1000,
+                seed: 0,
+            },
+        }
+    }
+
+    /// A preset that trains on 2 CPU cores within an hour, with every component still
+    /// active: 3 views at 128x128, one outer and 4 inner iterations, fewer Sinkhorn
+    /// iterations, the stochastic cycle loss.
+    pub fn cpu() -> Self {
+        let mut config = Self::paper();
+        config.data.synthetic_scenes = 24;
+        config.data.synthetic_frames = 120;
+        config.data.views = 3;
+        config.data.image_size = 128;
+        config.pipeline.outer_iterations = 1;
+        config.pipeline.inner_iterations = 4;
+        config.pipeline.anchor_warmup_steps = 50;
+        config.pipeline.universe_size = 64;
+        config.pipeline.max_anchors = 32;
+        config.pipeline.window = 5;
+        config.pipeline.coarse_sinkhorn_iterations = 30;
+        config.pipeline.fine_sinkhorn_iterations = 20;
+        config.pipeline.cycle_probes = 8;
+        config.optim.steps = 1500;
+        config.optim.validate_every = 100;
+        config.optim.checkpoint_every = 100;
+        config
+    }
+
+    /// Checks ranges the pipeline relies on.
+    pub fn validate(&self) -> Result<(), TrainerError> {
+        let bad = |reason: String| Err(TrainerError::Config { reason });
+        if self.data.views < 2 {
+            return bad(format!(
+                "data.views must be at least 2, got {}",
+                self.data.views
+            ));
+        }
+        if self.data.frame_gap == 0 {
+            return bad("data.frame_gap must be positive".into());
+        }
+        if self.data.image_size < 32 || self.data.image_size % 16 != 0 {
+            return bad(format!(
+                "data.image_size must be a multiple of 16 and at least 32, got {}",
+                self.data.image_size
+            ));
+        }
+        if self.pipeline.inner_iterations == 0 || self.pipeline.outer_iterations == 0 {
+            return bad("pipeline.inner_iterations and outer_iterations must be positive".into());
+        }
+        if self.pipeline.window % 2 == 0 {
+            return bad(format!(
+                "pipeline.window must be odd, got {}",
+                self.pipeline.window
+            ));
+        }
+        if !(self.pipeline.loss_decay > 0.0 && self.pipeline.loss_decay <= 1.0) {
+            return bad(format!(
+                "pipeline.loss_decay must lie in (0, 1], got {}",
+                self.pipeline.loss_decay
+            ));
+        }
+        if !(self.optim.learning_rate > 0.0 && self.optim.learning_rate.is_finite()) {
+            return bad(format!(
+                "optim.learning_rate must be positive, got {}",
+                self.optim.learning_rate
+            ));
+        }
+        if self.optim.betas.iter().any(|b| !(0.0..1.0).contains(b)) {
+            return bad(format!(
+                "optim.betas must lie in [0, 1), got {:?}",
+                self.optim.betas
+            ));
+        }
+        Ok(())
+    }
+
+    /// Reads and validates a TOML file.
+    pub fn from_toml_file(path: &Path) -> Result<Self, TrainerError> {
+        let text = std::fs::read_to_string(path).map_err(|source| TrainerError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let config: Self = toml::from_str(&text).map_err(|e| TrainerError::Config {
+            reason: format!("{}: {e}", path.display()),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The configuration as TOML text.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a TrainConfig always serializes")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid_and_round_trip_through_toml() {
+        for config in [TrainConfig::paper(), TrainConfig::cpu()] {
+            config.validate().unwrap();
+            let back: TrainConfig = toml::from_str(&config.to_toml()).unwrap();
+            assert_eq!(back, config);
+        }
+    }
+
+    #[test]
+    fn the_cpu_preset_keeps_every_component_active() {
+        let cpu = TrainConfig::cpu();
+        assert_eq!(cpu.components, Components::ALL);
+        assert!(cpu.data.views >= 3);
+        assert!(cpu.pipeline.inner_iterations >= 2);
+    }
+
+    #[test]
+    fn the_paper_preset_has_the_paper_settings() {
+        let paper = TrainConfig::paper();
+        assert_eq!(
+            (
+                paper.data.views,
+                paper.data.frame_gap,
+                paper.data.image_size
+            ),
+            (6, 20, 256)
+        );
+        assert_eq!(
+            (
+                paper.pipeline.outer_iterations,
+                paper.pipeline.inner_iterations
+            ),
+            (3, 20)
+        );
+        assert_eq!(paper.optim.learning_rate, 5e-4);
+        assert_eq!(paper.optim.betas, [0.9, 0.99]);
+    }
+
+    #[test]
+    fn out_of_range_values_are_rejected_with_the_field_name() {
+        let mut config = TrainConfig::cpu();
+        config.pipeline.window = 4;
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains("pipeline.window"), "{err}");
+        let mut config = TrainConfig::cpu();
+        config.data.views = 1;
+        assert!(
+            config
+                .validate()
+                .unwrap_err()
+                .to_string()
+                .contains("data.views")
+        );
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected() {
+        let text = TrainConfig::cpu()
+            .to_toml()
+            .replace("[optim]", "[optim]\nlearning_rat = 1.0");
+        assert!(toml::from_str::<TrainConfig>(&text).is_err());
+    }
+}
