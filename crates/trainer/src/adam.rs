@@ -86,7 +86,7 @@ impl Adam {
                 let update =
                     (&*m / bias1) / ((&*v / bias2).sqrt() + self.epsilon) * self.learning_rate;
                 let mut param = param.shallow_clone();
-                param
+                let _updated = param
                     .f_sub_(&update)
                     .map_err(TrainerError::torch(format!("Adam update of {name}")))?;
             }

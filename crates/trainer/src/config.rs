@@ -218,7 +218,7 @@ impl TrainConfig {
         if self.data.frame_gap == 0 {
             return bad("data.frame_gap must be positive".into());
         }
-        if self.data.image_size < 32 || self.data.image_size % 16 != 0 {
+        if self.data.image_size < 32 || !self.data.image_size.is_multiple_of(16) {
             return bad(format!(
                 "data.image_size must be a multiple of 16 and at least 32, got {}",
                 self.data.image_size
@@ -227,7 +227,7 @@ impl TrainConfig {
         if self.pipeline.inner_iterations == 0 || self.pipeline.outer_iterations == 0 {
             return bad("pipeline.inner_iterations and outer_iterations must be positive".into());
         }
-        if self.pipeline.window % 2 == 0 {
+        if self.pipeline.window.is_multiple_of(2) {
             return bad(format!(
                 "pipeline.window must be odd, got {}",
                 self.pipeline.window
