@@ -1,0 +1,192 @@
+//! The paper's losses as libtorch ops: the weighted 3D registration loss, the weights
+//! of its per-iteration sequence, and the cycle-consistency (orthogonality +
+//! bijectivity) loss of anchor learning, exact or as an unbiased stochastic estimate.
+
+use tch::{Device, Kind, Tensor};
+
+/// The registration loss of one pair (paper, Supervision):
+///
+/// ```text
+/// L_reg(i, j) = sum_(r,s) w_rs |x_s - T_ij(x_r)|^2,    T_ij(x) = R x + t
+/// ```
+///
+/// `source` (`[N, 3]`) holds the points `x_r` of frame `i`, `target` (`[N, 3]`) their
+/// correspondences `x_s` in frame `j`, `weights` (`[N]`) the `w_rs`; `rotation` (`[3, 3]`)
+/// and `translation` (`[3]`) are `T_ij`, which maps camera-`i` points into camera `j`.
+pub fn registration_loss(
+    source: &Tensor,
+    target: &Tensor,
+    weights: &Tensor,
+    rotation: &Tensor,
+    translation: &Tensor,
+) -> Tensor {
+    let moved = source.matmul(&rotation.transpose(0, 1)) + translation.unsqueeze(0);
+    let squared = (target - moved)
+        .square()
+        .sum_dim_intlist(1, false, Kind::Double);
+    (weights.to_kind(Kind::Double) * squared).sum(Kind::Double)
+}
+
+/// The weight of inner iteration `t` (0-based) of `count`: `decay^(count - 1 - t)`, so
+/// the last iteration weighs 1 (as RAFT and DROID-SLAM weight their sequences).
+pub fn sequence_weight(t: usize, count: usize, decay: f64) -> f64 {
+    decay.powi((count - 1 - t.min(count - 1)) as i32)
+}
+
+/// How the Frobenius norms of the cycle-consistency loss are evaluated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CycleEstimate {
+    /// The paper's loss exactly: `|A|_F` with the matrix products formed.
+    Exact,
+    /// An unbiased estimate of the squared norm `|A|_F^2 = E_z |A z|^2` with `probes`
+    /// Rademacher vectors `z`; `A z` is evaluated right to left, so no `n x n` product
+    /// is formed and the cost is `O(probes * m * n)`.
+    Stochastic {
+        /// Number of probe vectors.
+        probes: i64,
+    },
+}
+
+/// The cycle-consistency loss of the pair `(i, j)` (paper, Cycle Consistency Loss):
+///
+/// ```text
+/// L_orth = |S_ij S_ij^T - I|_F + |S_ij^T S_ij - I|_F
+/// L_bij  = |S_ij S_ji - I|_F + |S_ji S_ij - I|_F
+/// ```
+///
+/// `s_ij` (`[m, n]`) and `s_ji` (`[n, m]`) are the soft matchings without their dustbin
+/// row and column. The stochastic estimate replaces each `|A|_F` by an unbiased
+/// estimate of `|A|_F^2` (see [`CycleEstimate`]).
+pub fn cycle_consistency_loss(s_ij: &Tensor, s_ji: &Tensor, estimate: CycleEstimate) -> Tensor {
+    let (m, n) = (s_ij.size()[0], s_ij.size()[1]);
+    let options = (s_ij.kind(), s_ij.device());
+    match estimate {
+        CycleEstimate::Exact => {
+            let eye_m = Tensor::eye(m, options);
+            let eye_n = Tensor::eye(n, options);
+            let norm = |a: Tensor| a.square().sum(Kind::Double).sqrt();
+            norm(s_ij.matmul(&s_ij.transpose(0, 1)) - &eye_m)
+                + norm(s_ij.transpose(0, 1).matmul(s_ij) - &eye_n)
+                + norm(s_ij.matmul(s_ji) - &eye_m)
+                + norm(s_ji.matmul(s_ij) - &eye_n)
+        }
+        CycleEstimate::Stochastic { probes } => {
+            let z_m = rademacher(m, probes, s_ij.kind(), s_ij.device());
+            let z_n = rademacher(n, probes, s_ij.kind(), s_ij.device());
+            let mean_sq = |az: Tensor| az.square().sum(Kind::Double) / probes as f64;
+            // (S S^T - I) z = S (S^T z) - z, and so on.
+            mean_sq(s_ij.matmul(&s_ij.transpose(0, 1).matmul(&z_m)) - &z_m)
+                + mean_sq(s_ij.transpose(0, 1).matmul(&s_ij.matmul(&z_n)) - &z_n)
+                + mean_sq(s_ij.matmul(&s_ji.matmul(&z_m)) - &z_m)
+                + mean_sq(s_ji.matmul(&s_ij.matmul(&z_n)) - &z_n)
+        }
+    }
+}
+
+/// The exact squared-norm version of [`cycle_consistency_loss`], the expectation of its
+/// stochastic estimate.
+pub fn cycle_consistency_loss_squared(s_ij: &Tensor, s_ji: &Tensor) -> Tensor {
+    let (m, n) = (s_ij.size()[0], s_ij.size()[1]);
+    let options = (s_ij.kind(), s_ij.device());
+    let sq = |a: Tensor| a.square().sum(Kind::Double);
+    sq(s_ij.matmul(&s_ij.transpose(0, 1)) - Tensor::eye(m, options))
+        + sq(s_ij.transpose(0, 1).matmul(s_ij) - Tensor::eye(n, options))
+        + sq(s_ij.matmul(s_ji) - Tensor::eye(m, options))
+        + sq(s_ji.matmul(s_ij) - Tensor::eye(n, options))
+}
+
+/// A `[rows, cols]` matrix of independent +-1 entries (from libtorch's seeded generator).
+fn rademacher(rows: i64, cols: i64, kind: Kind, device: Device) -> Tensor {
+    Tensor::randint(2, [rows, cols], (Kind::Int64, device)).to_kind(kind) * 2.0 - 1.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    fn options() -> (Kind, Device) {
+        (Kind::Double, Device::Cpu)
+    }
+
+    fn rotation_z(angle: f64) -> Tensor {
+        let (c, s) = (angle.cos(), angle.sin());
+        Tensor::from_slice(&[c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]).view([3, 3])
+    }
+
+    #[test]
+    fn registration_loss_vanishes_under_the_true_motion_and_is_weighted() {
+        tch::manual_seed(1);
+        let source = Tensor::randn([20, 3], options());
+        let rotation = rotation_z(0.3);
+        let translation = Tensor::from_slice(&[0.1f64, -0.2, 0.3]);
+        let target = source.matmul(&rotation.transpose(0, 1)) + translation.unsqueeze(0);
+        let weights = Tensor::rand([20], options());
+        let loss = registration_loss(&source, &target, &weights, &rotation, &translation);
+        assert_relative_eq!(loss.double_value(&[]), 0.0, epsilon = 1e-20);
+
+        // Shift the translation by d: every residual is -d, so the loss is sum(w) |d|^2.
+        let shifted = &translation + Tensor::from_slice(&[0.0f64, 0.0, 0.5]);
+        let loss = registration_loss(&source, &target, &weights, &rotation, &shifted);
+        assert_relative_eq!(
+            loss.double_value(&[]),
+            0.25 * weights.sum(Kind::Double).double_value(&[]),
+            epsilon = 1e-12
+        );
+    }
+
+    #[test]
+    fn sequence_weights_grow_to_one_at_the_last_iteration() {
+        let w: Vec<f64> = (0..4).map(|t| sequence_weight(t, 4, 0.8)).collect();
+        assert_relative_eq!(w[3], 1.0);
+        assert_relative_eq!(w[0], 0.8f64.powi(3));
+        assert!(w.windows(2).all(|p| p[0] < p[1]));
+    }
+
+    #[test]
+    fn cycle_loss_vanishes_on_permutations_and_not_on_soft_matchings() {
+        let perm =
+            Tensor::eye(5, options()).index_select(0, &Tensor::from_slice(&[2i64, 0, 4, 1, 3]));
+        let loss = cycle_consistency_loss(&perm, &perm.transpose(0, 1), CycleEstimate::Exact);
+        assert_relative_eq!(loss.double_value(&[]), 0.0, epsilon = 1e-12);
+
+        tch::manual_seed(2);
+        let soft = Tensor::rand([5, 5], options()).softmax(1, Kind::Double);
+        let loss = cycle_consistency_loss(&soft, &soft.transpose(0, 1), CycleEstimate::Exact);
+        assert!(loss.double_value(&[]) > 0.1);
+    }
+
+    #[test]
+    fn the_stochastic_estimate_is_unbiased_for_the_squared_loss() {
+        tch::manual_seed(3);
+        let s_ij = Tensor::rand([12, 9], options()).softmax(1, Kind::Double);
+        let s_ji = Tensor::rand([9, 12], options()).softmax(1, Kind::Double);
+        let exact = cycle_consistency_loss_squared(&s_ij, &s_ji).double_value(&[]);
+        let trials = 400;
+        let mean: f64 = (0..trials)
+            .map(|_| {
+                cycle_consistency_loss(&s_ij, &s_ji, CycleEstimate::Stochastic { probes: 4 })
+                    .double_value(&[])
+            })
+            .sum::<f64>()
+            / trials as f64;
+        assert_relative_eq!(mean, exact, max_relative = 0.05);
+    }
+
+    #[test]
+    fn cycle_loss_gradients_reach_both_matchings() {
+        tch::manual_seed(4);
+        let s_ij = Tensor::rand([6, 6], options()).set_requires_grad(true);
+        let s_ji = Tensor::rand([6, 6], options()).set_requires_grad(true);
+        for estimate in [
+            CycleEstimate::Exact,
+            CycleEstimate::Stochastic { probes: 2 },
+        ] {
+            let loss = cycle_consistency_loss(&s_ij, &s_ji, estimate);
+            let grads = Tensor::run_backward(&[&loss], &[&s_ij, &s_ji], false, false);
+            for g in grads {
+                assert!(g.abs().sum(Kind::Double).double_value(&[]) > 0.0);
+            }
+        }
+    }
+}
