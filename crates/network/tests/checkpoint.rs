@@ -18,6 +18,9 @@ fn scratch_dir(name: &str) -> PathBuf {
     dir
 }
 
+/// Named tensors, as a safetensors file holds them.
+type Named = Vec<(String, Tensor)>;
+
 fn network(seed: u64) -> FeatureNetwork {
     FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, seed).unwrap()
 }
@@ -103,7 +106,7 @@ fn misshapen_missing_and_extra_tensors_are_named() {
     let net = network(34);
     net.save(&path).unwrap();
     let original: Vec<(String, Tensor)> = net.var_store().variables().into_iter().collect();
-    let rewrite = |edit: &dyn Fn(&mut Vec<(String, Tensor)>)| {
+    let rewrite = |edit: &dyn Fn(&mut Named)| {
         let mut tensors: Vec<(String, Tensor)> = original
             .iter()
             .map(|(n, t)| (n.clone(), t.copy()))
