@@ -81,6 +81,12 @@ pub enum MatchingError {
         /// The length it indexes into.
         len: usize,
     },
+    /// A frame of a multi-matching problem has no points.
+    #[error("frame {frame} has no points")]
+    EmptyFrame {
+        /// Index of the empty frame.
+        frame: usize,
+    },
     /// The multi-matching universe is larger than any frame (or zero).
     #[error("universe size {universe} invalid: frames have at most {largest_frame} points")]
     InvalidUniverse {

@@ -1,0 +1,422 @@
+//! The fast Sinkhorn path: exp-domain matrix scaling with absorption of large scalings
+//! into the log duals (Schmitzer's stabilized scaling), one streaming pass over the kernel
+//! per iteration, rows split over rayon.
+//!
+//! # Algorithm
+//!
+//! The plan is kept as `P = diag(u) K diag(v)` with the kernel `K = exp(S_aug + F 1^T + 1 G^T)`
+//! stored once and the absorbed log duals `F`, `G`; the log duals of the plan are
+//! `f = F + log u`, `g = G + log v`. An exp-domain iteration is
+//!
+//! ```text
+//! u_i = a_i / (K v)_i,        v_j = b_j / (K^T u)_j,
+//! ```
+//!
+//! done in *one* pass over the rows of `K`: row `i` gives `(K v)_i`, hence `u_i`, and is
+//! immediately accumulated as `u_i K_i` into `K^T u` while it is in cache.
+//!
+//! A *log step* is one exact log-domain iteration from the current duals: absorb
+//! `F += log u`, `G += log v`, update `F` by a row `logsumexp`, then rebuild
+//! `K_ij = exp(S_aug_ij + F_i - c_j)` with `c_j = max_i (S_aug_ij + F_i)`, so that every
+//! column of `K` has maximum exactly 1, and set `G = -c`, `u = 1`, `v = b / (K^T 1)`.
+//! The first iteration is a log step, so the kernel never overflows; a log step also
+//! replaces any exp-domain iteration in which a scaling leaves `[1/ABSORB, ABSORB]` or a
+//! row or column sum of the kernel underflows. Scores of any magnitude are therefore
+//! handled, at the reference's cost when every iteration needs a log step.
+//!
+//! The iterates equal the reference's ([`super::sinkhorn_log`]) up to rounding, iteration
+//! for iteration, and the stopping test is the same.
+
+use rayon::prelude::*;
+
+use super::scalar::{SinkhornScalar, add_assign, axpy, dispatch, dot, max_of, sum_of};
+use super::{
+    Checked, SinkhornOptions, SinkhornOutput, SinkhornProblem, check, check_output,
+    marginal_violation,
+};
+use crate::error::MatchingError;
+
+/// Entries per chunk of rows below which a pass is not split.
+const CHUNK_ENTRIES: usize = 16 * 1024;
+/// Most chunks a pass is split into; fixed so results do not depend on the thread count.
+const MAX_CHUNKS: usize = 64;
+
+/// Fast Sinkhorn with slack on `problem` (see the [module docs](super) for the formulation
+/// and [`self`] for the algorithm). Same contract as [`super::sinkhorn_log`].
+///
+/// ```
+/// use anchorreg_matching::sinkhorn::{SinkhornOptions, SinkhornProblem, sinkhorn, sinkhorn_log};
+/// # use approx::assert_relative_eq;
+/// let scores = [4.0_f32, -1.0, 0.0, -2.0, 3.0, 0.5];
+/// let problem = SinkhornProblem::new(&scores, 2, 3, 0.0);
+/// let opts = SinkhornOptions::to_tolerance(1e-5, 500);
+/// let fast = sinkhorn(&problem, &opts).unwrap();
+/// let reference = sinkhorn_log(&problem, &opts).unwrap();
+/// for (x, y) in fast.plan.iter().zip(&reference.plan) {
+///     assert_relative_eq!(*x, *y, epsilon = 1e-5);
+/// }
+/// ```
+pub fn sinkhorn<T: SinkhornScalar>(
+    problem: &SinkhornProblem<'_, T>,
+    options: &SinkhornOptions,
+) -> Result<SinkhornOutput<T>, MatchingError> {
+    let ck = check(problem, options)?;
+    let mut st = State::new(problem.scores, problem.dustbin, &ck);
+    st.log_step();
+    let mut iterations = options.max_iterations;
+    for it in 1..options.max_iterations {
+        match st.exp_iteration(options.tolerance) {
+            Step::Converged => {
+                iterations = it;
+                break;
+            }
+            Step::Absorb => st.log_step(),
+            Step::Continue => {}
+        }
+    }
+    let out = st.finish(iterations, options.tolerance);
+    check_output(&out)?;
+    Ok(out)
+}
+
+enum Step {
+    Converged,
+    Absorb,
+    Continue,
+}
+
+/// A chunk of the exp-domain pass: kernel rows, `u`, `u_new`, column accumulator, stats.
+type IterChunk<'x, T> = (
+    usize,
+    (
+        ((&'x [T], &'x [T]), &'x mut [T]),
+        (&'x mut [T], &'x mut [Stat]),
+    ),
+);
+/// A chunk of the final pass: kernel rows, row sums, column accumulator.
+type FinishChunk<'x, T> = (usize, ((&'x mut [T], &'x mut [T]), &'x mut [T]));
+
+#[derive(Clone, Copy, Default)]
+struct Stat {
+    err: f64,
+    bad: bool,
+}
+
+/// The iteration state and its scratch buffers.
+struct State<'a, T> {
+    scores: &'a [T],
+    alpha: T,
+    ck: &'a Checked<T>,
+    r: usize,
+    c: usize,
+    /// The kernel, row-major `r x c`; the plan in place at the end.
+    k: Vec<T>,
+    big_f: Vec<T>,
+    big_g: Vec<T>,
+    u: Vec<T>,
+    v: Vec<T>,
+    u_new: Vec<T>,
+    /// `K^T u` or column sums.
+    w: Vec<T>,
+    /// One length-`c` accumulator per chunk.
+    partials: Vec<T>,
+    stats: Vec<Stat>,
+    rows_per_chunk: usize,
+    parallel: bool,
+}
+
+/// The first `n` augmented scores of row `i` (the last one is always `alpha`).
+#[inline(always)]
+fn score_row<'s, T>(
+    scores: &'s [T],
+    dustbin_row: &'s [T],
+    m: usize,
+    n: usize,
+    i: usize,
+) -> &'s [T] {
+    if i < m {
+        &scores[i * n..(i + 1) * n]
+    } else {
+        dustbin_row
+    }
+}
+
+impl<'a, T: SinkhornScalar> State<'a, T> {
+    fn new(scores: &'a [T], alpha: T, ck: &'a Checked<T>) -> Self {
+        let (r, c) = (ck.m + 1, ck.n + 1);
+        let chunks = (r * c / CHUNK_ENTRIES).clamp(1, MAX_CHUNKS).min(r);
+        let rows_per_chunk = r.div_ceil(chunks);
+        let chunks = r.div_ceil(rows_per_chunk);
+        Self {
+            scores,
+            alpha,
+            ck,
+            r,
+            c,
+            k: vec![T::ZERO; r * c],
+            big_f: vec![T::ZERO; r],
+            big_g: vec![T::ZERO; c],
+            u: vec![T::ONE; r],
+            v: vec![T::ONE; c],
+            u_new: vec![T::ONE; r],
+            w: vec![T::ZERO; c],
+            partials: vec![T::ZERO; chunks * c],
+            stats: vec![Stat::default(); chunks],
+            rows_per_chunk,
+            parallel: chunks > 1,
+        }
+    }
+
+    /// Sums the per-chunk accumulators into `w` in chunk order.
+    fn reduce_partials(&mut self) {
+        let c = self.c;
+        self.w.copy_from_slice(&self.partials[..c]);
+        for p in self.partials.chunks(c).skip(1) {
+            add_assign(p, &mut self.w);
+        }
+    }
+
+    /// One exact log-domain iteration from the current duals; rebuilds the kernel.
+    fn log_step(&mut self) {
+        let (m, n, c, rpc) = (self.ck.m, self.ck.n, self.c, self.rows_per_chunk);
+        for (fi, ui) in self.big_f.iter_mut().zip(&self.u) {
+            *fi += ui.ln();
+        }
+        for (gj, vj) in self.big_g.iter_mut().zip(&self.v) {
+            *gj += vj.ln();
+        }
+        let dustbin_row = vec![self.alpha; n];
+        let (scores, alpha, log_a) = (self.scores, self.alpha, &self.ck.log_a);
+        let big_g = &self.big_g;
+
+        // F_i = log a_i - logsumexp_j (S_ij + G_j), with row i of K as scratch.
+        let row_pass = |(ch, (kc, fc)): (usize, (&mut [T], &mut [T]))| {
+            dispatch(|| {
+                for (di, (krow, fi)) in kc.chunks_mut(c).zip(fc.iter_mut()).enumerate() {
+                    let i = ch * rpc + di;
+                    let s = score_row(scores, &dustbin_row, m, n, i);
+                    for ((kj, sj), gj) in krow.iter_mut().zip(s).zip(big_g) {
+                        *kj = *sj + *gj;
+                    }
+                    krow[n] = alpha + big_g[n];
+                    let mx = max_of(krow);
+                    for kj in krow.iter_mut() {
+                        *kj = *kj - mx;
+                    }
+                    T::exp_in_place(krow);
+                    *fi = log_a[i] - mx - sum_of(krow).ln();
+                }
+            })
+        };
+        if self.parallel {
+            self.k
+                .par_chunks_mut(rpc * c)
+                .zip(self.big_f.par_chunks_mut(rpc))
+                .enumerate()
+                .for_each(row_pass);
+        } else {
+            self.k
+                .chunks_mut(rpc * c)
+                .zip(self.big_f.chunks_mut(rpc))
+                .enumerate()
+                .for_each(row_pass);
+        }
+
+        // Column maxima c_j = max_i (S_ij + F_i), per chunk then reduced.
+        let big_f = &self.big_f;
+        let max_pass = |(ch, pc): (usize, &mut [T])| {
+            dispatch(|| {
+                pc.fill(T::NEG_INFINITY);
+                let rows = (ch * rpc)..((ch + 1) * rpc).min(m + 1);
+                for i in rows {
+                    let s = score_row(scores, &dustbin_row, m, n, i);
+                    let fi = big_f[i];
+                    for (pj, sj) in pc.iter_mut().zip(s) {
+                        let x = *sj + fi;
+                        *pj = if x > *pj { x } else { *pj };
+                    }
+                    let x = alpha + fi;
+                    pc[n] = if x > pc[n] { x } else { pc[n] };
+                }
+            })
+        };
+        if self.parallel {
+            self.partials
+                .par_chunks_mut(c)
+                .enumerate()
+                .for_each(max_pass);
+        } else {
+            self.partials.chunks_mut(c).enumerate().for_each(max_pass);
+        }
+        let mut col_max = self.partials[..c].to_vec();
+        for p in self.partials.chunks(c).skip(1) {
+            for (mj, pj) in col_max.iter_mut().zip(p) {
+                *mj = mj.max(*pj);
+            }
+        }
+
+        // K_ij = exp(S_ij + F_i - c_j) and its column sums.
+        let cm = &col_max;
+        let exp_pass = |(ch, (kc, pc)): (usize, (&mut [T], &mut [T]))| {
+            dispatch(|| {
+                pc.fill(T::ZERO);
+                for (di, krow) in kc.chunks_mut(c).enumerate() {
+                    let i = ch * rpc + di;
+                    let s = score_row(scores, &dustbin_row, m, n, i);
+                    let fi = big_f[i];
+                    for ((kj, sj), cj) in krow.iter_mut().zip(s).zip(cm) {
+                        *kj = *sj + fi - *cj;
+                    }
+                    krow[n] = alpha + fi - cm[n];
+                    T::exp_in_place(krow);
+                    add_assign(krow, pc);
+                }
+            })
+        };
+        if self.parallel {
+            self.k
+                .par_chunks_mut(rpc * c)
+                .zip(self.partials.par_chunks_mut(c))
+                .enumerate()
+                .for_each(exp_pass);
+        } else {
+            self.k
+                .chunks_mut(rpc * c)
+                .zip(self.partials.chunks_mut(c))
+                .enumerate()
+                .for_each(exp_pass);
+        }
+        self.reduce_partials();
+        for j in 0..c {
+            self.big_g[j] = -col_max[j];
+            self.v[j] = self.ck.b[j] / self.w[j];
+        }
+        self.u.fill(T::ONE);
+    }
+
+    /// One exp-domain iteration; reports convergence of the current iterate or the need
+    /// for a log step instead of applying an unsafe update.
+    fn exp_iteration(&mut self, tolerance: f64) -> Step {
+        let (c, rpc) = (self.c, self.rows_per_chunk);
+        let (v, a) = (&self.v, &self.ck.a);
+        let (lo, hi) = (T::ONE / T::ABSORB, T::ABSORB);
+        let pass = |(ch, (((kc, uc), unc), (pc, sc))): IterChunk<'_, T>| {
+            dispatch(|| {
+                pc.fill(T::ZERO);
+                let mut stat = Stat::default();
+                for (di, ((krow, ui), uni)) in kc.chunks(c).zip(uc).zip(unc.iter_mut()).enumerate()
+                {
+                    let i = ch * rpc + di;
+                    let s = dot(krow, v);
+                    let ai = a[i].to_f64();
+                    let row_mass = (*ui * s).to_f64();
+                    stat.err = stat.err.max(((row_mass - ai) / ai).abs());
+                    let un = a[i] / s;
+                    stat.bad |= !(s > T::TINY && un <= hi && un >= lo);
+                    *uni = un;
+                    axpy(un, krow, pc);
+                }
+                sc[0] = stat;
+            })
+        };
+        if self.parallel {
+            self.k
+                .par_chunks(rpc * c)
+                .zip(self.u.par_chunks(rpc))
+                .zip(self.u_new.par_chunks_mut(rpc))
+                .zip(
+                    self.partials
+                        .par_chunks_mut(c)
+                        .zip(self.stats.par_chunks_mut(1)),
+                )
+                .enumerate()
+                .for_each(pass);
+        } else {
+            self.k
+                .chunks(rpc * c)
+                .zip(self.u.chunks(rpc))
+                .zip(self.u_new.chunks_mut(rpc))
+                .zip(self.partials.chunks_mut(c).zip(self.stats.chunks_mut(1)))
+                .enumerate()
+                .for_each(pass);
+        }
+        let err = self.stats.iter().fold(0.0_f64, |e, s| e.max(s.err));
+        if err <= tolerance {
+            return Step::Converged;
+        }
+        if self.stats.iter().any(|s| s.bad) {
+            return Step::Absorb;
+        }
+        self.reduce_partials();
+        if self.w.iter().zip(&self.ck.b).any(|(wj, bj)| {
+            let vj = *bj / *wj;
+            !(*wj > T::TINY && vj <= hi && vj >= lo)
+        }) {
+            return Step::Absorb;
+        }
+        std::mem::swap(&mut self.u, &mut self.u_new);
+        for ((vj, wj), bj) in self.v.iter_mut().zip(&self.w).zip(&self.ck.b) {
+            *vj = *bj / *wj;
+        }
+        Step::Continue
+    }
+
+    /// Scales the kernel into the plan in place and assembles the output.
+    fn finish(mut self, iterations: usize, tolerance: f64) -> SinkhornOutput<T> {
+        let (c, rpc) = (self.c, self.rows_per_chunk);
+        let mut row_sums = vec![T::ZERO; self.r];
+        let (u, v) = (&self.u, &self.v);
+        let pass = |(ch, ((kc, rc), pc)): FinishChunk<'_, T>| {
+            dispatch(|| {
+                pc.fill(T::ZERO);
+                for (di, (krow, ri)) in kc.chunks_mut(c).zip(rc.iter_mut()).enumerate() {
+                    let ui = u[ch * rpc + di];
+                    for (kj, vj) in krow.iter_mut().zip(v) {
+                        *kj = ui * *kj * *vj;
+                    }
+                    *ri = sum_of(krow);
+                    add_assign(krow, pc);
+                }
+            })
+        };
+        if self.parallel {
+            self.k
+                .par_chunks_mut(rpc * c)
+                .zip(row_sums.par_chunks_mut(rpc))
+                .zip(self.partials.par_chunks_mut(c))
+                .enumerate()
+                .for_each(pass);
+        } else {
+            self.k
+                .chunks_mut(rpc * c)
+                .zip(row_sums.chunks_mut(rpc))
+                .zip(self.partials.chunks_mut(c))
+                .enumerate()
+                .for_each(pass);
+        }
+        self.reduce_partials();
+        let marginal_error = marginal_violation(&row_sums, &self.w, &self.ck.a, &self.ck.b);
+        let f = self
+            .big_f
+            .iter()
+            .zip(&self.u)
+            .map(|(fi, ui)| *fi + ui.ln())
+            .collect();
+        let g = self
+            .big_g
+            .iter()
+            .zip(&self.v)
+            .map(|(gj, vj)| *gj + vj.ln())
+            .collect();
+        SinkhornOutput {
+            plan: self.k,
+            rows: self.ck.m,
+            cols: self.ck.n,
+            log_row_duals: f,
+            log_col_duals: g,
+            iterations,
+            marginal_error,
+            converged: marginal_error <= tolerance,
+        }
+    }
+}
