@@ -23,5 +23,6 @@ pub mod sync;
 
 pub use camera::PinholeCamera;
 pub use error::GeometryError;
+pub use quaternion::TumPose;
 pub use se3::{PoseGrad, Se3, Twist};
 pub use so3::So3;
