@@ -32,6 +32,17 @@ pub enum RgbdError {
         /// What is wrong.
         reason: String,
     },
+    /// An image does not have the size its dataset layout requires (colour and depth of
+    /// one frame differ, or a frame differs from the sequence's camera).
+    #[error("size mismatch in {path}: expected {expected:?}, found {found:?} (width, height)")]
+    SizeMismatch {
+        /// The file.
+        path: PathBuf,
+        /// The required `(width, height)`.
+        expected: (u32, u32),
+        /// The `(width, height)` found.
+        found: (u32, u32),
+    },
     /// A dataset directory holds no usable frames.
     #[error("empty sequence: {path}")]
     EmptySequence {
@@ -45,6 +56,14 @@ pub enum RgbdError {
         context: String,
         /// The geometry error.
         source: anchorreg_geometry::GeometryError,
+    },
+    /// An image or manifest could not be encoded for writing.
+    #[error("cannot encode {path}: {reason}")]
+    Encode {
+        /// The file being written.
+        path: PathBuf,
+        /// What failed.
+        reason: String,
     },
     /// An argument is out of its valid range.
     #[error("invalid argument: {reason}")]

@@ -57,6 +57,9 @@ pub struct FramePair {
 impl FramePair {
     /// Ground-truth `T_ij` where both frames have poses.
     pub fn ground_truth(&self) -> Option<Se3> {
-        Some(Se3::relative(self.source.pose.as_ref()?, self.target.pose.as_ref()?))
+        Some(Se3::relative(
+            self.source.pose.as_ref()?,
+            self.target.pose.as_ref()?,
+        ))
     }
 }

@@ -12,3 +12,6 @@ pub mod writer;
 
 pub use error::RgbdError;
 pub use frame::{Clip, FramePair, RgbdFrame};
+pub use loaders::{FrameEntry, Sequence};
+pub use preprocess::{ColorFilter, PreprocessConfig, preprocess};
+pub use sampling::{ClipSampler, urr_test_pairs};
