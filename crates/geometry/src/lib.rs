@@ -21,7 +21,7 @@ pub mod se3;
 pub mod so3;
 pub mod sync;
 
-pub use camera::PinholeCamera;
+pub use camera::{DepthPoints, PinholeCamera};
 pub use error::GeometryError;
 pub use quaternion::TumPose;
 pub use se3::{PoseGrad, Se3, Twist};
