@@ -9,6 +9,22 @@
 //! Tensor layouts: images `[N, 3, H, W]` (RGB in `[0, 1]`, `H` and `W` multiples of 4; `N`
 //! frames of a clip), feature maps `[N, C, h, w]`, token sets `[B, L, C]`. Points and anchors
 //! are in each frame's camera coordinates, metres.
+//!
+//! ```
+//! use anchorreg_network::{AnchorGeometry, FeatureNetwork, NetworkConfig};
+//! use tch::{Device, Kind, Tensor};
+//!
+//! let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 0)?;
+//! let images = Tensor::rand([2, 3, 32, 32], (Kind::Float, Device::Cpu));
+//! // Points on the 16x16 half-resolution grid and 4 anchors per frame, camera coordinates.
+//! let points = Tensor::rand([2, 3, 16, 16], (Kind::Float, Device::Cpu)) + 1.0;
+//! let anchors = Tensor::rand([2, 4, 3], (Kind::Float, Device::Cpu)) + 1.0;
+//! let geometry = AnchorGeometry { points: &points, point_valid: None, anchors: &anchors, anchor_valid: None };
+//! let out = tch::no_grad(|| net.forward_t(&images, Some(&geometry), false))?;
+//! assert_eq!(out.backbone.features.size(), [2, 128, 8, 8]); // F_i at 1/4
+//! assert_eq!(out.fine.size(), [2, 128, 16, 16]); // Z_i at 1/2
+//! # Ok::<(), anchorreg_network::NetworkError>(())
+//! ```
 
 pub mod attention;
 pub mod backbone;
