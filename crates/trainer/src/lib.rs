@@ -5,6 +5,7 @@ pub mod adam;
 pub mod bridge;
 pub mod config;
 pub mod error;
+pub mod kernels;
 pub mod losses;
 
 pub use adam::Adam;

@@ -191,3 +191,118 @@ fn a_backward_that_returns_the_wrong_shape_is_an_error() {
         Err(TrainerError::Shape { .. })
     ));
 }
+
+mod kernels {
+    use super::*;
+    use anchorreg_trainer::kernels::{KabschOp, RetractOp};
+
+    /// Weighted Kabsch written with tch ops (autograd through the SVD).
+    fn kabsch_reference(src: &Tensor, dst: &Tensor, w: &Tensor) -> (Tensor, Tensor) {
+        let wn = w / w.sum(Kind::Double);
+        let mx = (src * wn.unsqueeze(1)).sum_dim_intlist(0, false, Kind::Double);
+        let my = (dst * wn.unsqueeze(1)).sum_dim_intlist(0, false, Kind::Double);
+        let xc = src - mx.unsqueeze(0);
+        let yc = dst - my.unsqueeze(0);
+        let h = (xc * wn.unsqueeze(1)).transpose(0, 1).matmul(&yc);
+        let (u, _s, v) = h.svd(true, true);
+        let d = v.matmul(&u.transpose(0, 1)).det().sign();
+        let ones = Tensor::ones([2], (Kind::Double, tch::Device::Cpu));
+        let diag = Tensor::cat(&[ones, d.unsqueeze(0)], 0).diag(0);
+        let r = v.matmul(&diag).matmul(&u.transpose(0, 1));
+        let t = &my - r.matmul(&mx);
+        (r, t)
+    }
+
+    /// Exp of a translation-first twist written with tch ops (Rodrigues, `|omega| > 0`).
+    fn exp_reference(xi: &Tensor) -> (Tensor, Tensor) {
+        let v = xi.narrow(0, 0, 3);
+        let w = xi.narrow(0, 3, 3);
+        let theta = w.square().sum(Kind::Double).sqrt();
+        let zero = Tensor::zeros([], (Kind::Double, tch::Device::Cpu));
+        let k = Tensor::stack(
+            &[
+                zero.shallow_clone(),
+                -w.get(2),
+                w.get(1),
+                w.get(2),
+                zero.shallow_clone(),
+                -w.get(0),
+                -w.get(1),
+                w.get(0),
+                zero,
+            ],
+            0,
+        )
+        .view([3, 3]);
+        let eye = Tensor::eye(3, (Kind::Double, tch::Device::Cpu));
+        let a = theta.sin() / &theta;
+        let b = (1.0 - theta.cos()) / theta.square();
+        let c = (&theta - theta.sin()) / theta.pow_tensor_scalar(3);
+        let k2 = k.matmul(&k);
+        let r = &eye + &k * &a + &k2 * &b;
+        let jl = &eye + &k * &b + &k2 * &c;
+        (r, jl.matmul(&v))
+    }
+
+    #[test]
+    fn kabsch_then_retraction_matches_autograd_through_tch_references() {
+        tch::manual_seed(11);
+        let opts = (Kind::Double, tch::Device::Cpu);
+        let make = || {
+            tch::manual_seed(12);
+            let src = Tensor::randn([30, 3], opts).set_requires_grad(true);
+            let noise = Tensor::randn([30, 3], opts) * 0.05;
+            let w_logits = Tensor::randn([30], opts).set_requires_grad(true);
+            let xi = (Tensor::randn([6], opts) * 0.3).set_requires_grad(true);
+            (src, noise, w_logits, xi)
+        };
+        let truth_r = exp_reference(&Tensor::from_slice(&[0.2f64, -0.1, 0.3, 0.4, -0.2, 0.5]))
+            .0
+            .detach();
+        let truth_t = Tensor::from_slice(&[0.1f64, 0.2, -0.3]);
+        let target_of = |src: &Tensor, noise: &Tensor| {
+            src.detach().matmul(&truth_r.transpose(0, 1)) + truth_t.unsqueeze(0) + noise
+        };
+        let probe = Tensor::randn([3, 4], opts);
+        let loss_of = |r: &Tensor, t: &Tensor, src: &Tensor| {
+            (r.matmul(&src.narrow(0, 0, 3).transpose(0, 1)) + t.unsqueeze(1))
+                .matmul(&probe)
+                .tanh()
+                .sum(Kind::Double)
+        };
+
+        let (src, noise, w_logits, xi) = make();
+        let dst = target_of(&src, &noise);
+        let w = w_logits.softmax(0, Kind::Double);
+        let (r, t) = kabsch_reference(&(&src * 1.0), &dst, &w);
+        let (re, te) = exp_reference(&xi);
+        let (r2, t2) = (r.matmul(&re), r.matmul(&te) + &t);
+        let loss_ref = loss_of(&r2, &t2, &src);
+        let reference = Tensor::run_backward(&[&loss_ref], &[&src, &w_logits, &xi], false, false);
+
+        let (src, noise, w_logits, xi) = make();
+        let dst = target_of(&src, &noise);
+        let w = w_logits.softmax(0, Kind::Double);
+        let mut tape = Tape::new();
+        let scaled = &src * 1.0;
+        let pose = tape
+            .apply(Box::new(KabschOp::default()), &[&scaled, &dst, &w])
+            .unwrap();
+        let moved = tape
+            .apply(Box::new(RetractOp::default()), &[&pose[0], &pose[1], &xi])
+            .unwrap();
+        let loss = loss_of(&moved[0], &moved[1], &src);
+        assert_relative_eq!(
+            loss.double_value(&[]),
+            loss_ref.double_value(&[]),
+            epsilon = 1e-9
+        );
+        let bridged = tape.backward(&loss, &[src, w_logits, xi]).unwrap();
+
+        for (got, want) in bridged.iter().zip(&reference) {
+            for (g, r) in values(got).iter().zip(values(want)) {
+                assert_relative_eq!(*g, r, epsilon = 1e-7, max_relative = 1e-6);
+            }
+        }
+    }
+}

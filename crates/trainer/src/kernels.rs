@@ -1,0 +1,203 @@
+//! The hand-written kernels of the geometry and matching crates as [`BridgedOp`]s, so the
+//! training graph back-propagates through the very code that runs forward.
+//!
+//! Tensor layouts: points `[N, 3]`, weights `[N]`, rotations `[3, 3]`, translations `[3]`,
+//! twists `[6]` (translation first).
+
+use anchorreg_geometry::kabsch::{KabschSolution, kabsch};
+use anchorreg_geometry::se3::PoseGrad;
+use anchorreg_geometry::{Se3, So3, Twist};
+use nalgebra::{Matrix3, Point3, Vector3};
+
+use crate::TrainerError;
+use crate::bridge::{BridgedOp, HostTensor};
+
+fn points(t: &HostTensor, what: &str) -> Result<Vec<Point3<f64>>, TrainerError> {
+    if t.shape.len() != 2 || t.shape[1] != 3 {
+        return Err(TrainerError::Shape {
+            what: what.into(),
+            expected: vec![-1, 3],
+            got: t.shape.clone(),
+        });
+    }
+    Ok(t.data
+        .chunks(3)
+        .map(|c| Point3::new(c[0], c[1], c[2]))
+        .collect())
+}
+
+fn points_tensor(p: &[Vector3<f64>]) -> HostTensor {
+    HostTensor {
+        data: p.iter().flat_map(|v| [v.x, v.y, v.z]).collect(),
+        shape: vec![p.len() as i64, 3],
+    }
+}
+
+fn matrix3(t: &HostTensor, what: &str) -> Result<Matrix3<f64>, TrainerError> {
+    if t.shape != [3, 3] {
+        return Err(TrainerError::Shape {
+            what: what.into(),
+            expected: vec![3, 3],
+            got: t.shape.clone(),
+        });
+    }
+    Ok(Matrix3::from_row_slice(&t.data))
+}
+
+fn vector3(t: &HostTensor, what: &str) -> Result<Vector3<f64>, TrainerError> {
+    if t.shape != [3] {
+        return Err(TrainerError::Shape {
+            what: what.into(),
+            expected: vec![3],
+            got: t.shape.clone(),
+        });
+    }
+    Ok(Vector3::from_column_slice(&t.data))
+}
+
+fn matrix_tensor(m: &Matrix3<f64>) -> HostTensor {
+    let mut data = Vec::with_capacity(9);
+    for r in 0..3 {
+        for c in 0..3 {
+            data.push(m[(r, c)]);
+        }
+    }
+    HostTensor {
+        data,
+        shape: vec![3, 3],
+    }
+}
+
+fn vector_tensor(v: &Vector3<f64>) -> HostTensor {
+    HostTensor {
+        data: vec![v.x, v.y, v.z],
+        shape: vec![3],
+    }
+}
+
+fn pose_grad(grads: &[HostTensor]) -> Result<PoseGrad, TrainerError> {
+    Ok(PoseGrad {
+        d_rotation: matrix3(&grads[0], "rotation gradient")?,
+        d_translation: vector3(&grads[1], "translation gradient")?,
+    })
+}
+
+fn kernel_error(op: &str) -> impl Fn(anchorreg_geometry::GeometryError) -> TrainerError + '_ {
+    move |e| TrainerError::Kernel {
+        op: op.to_string(),
+        reason: e.to_string(),
+    }
+}
+
+/// Weighted Kabsch: inputs `(source [N,3], target [N,3], weights [N])`, outputs
+/// `(R [3,3], t [3])` of `T_ij`, which maps the source (camera `i`) into the target
+/// (camera `j`).
+#[derive(Default)]
+pub struct KabschOp {
+    saved: Option<KabschSaved>,
+}
+
+/// What the Kabsch backward pass needs: the inputs and the factorization.
+struct KabschSaved {
+    src: Vec<Point3<f64>>,
+    dst: Vec<Point3<f64>>,
+    weights: Vec<f64>,
+    solution: KabschSolution,
+}
+
+impl BridgedOp for KabschOp {
+    fn name(&self) -> &str {
+        "kabsch"
+    }
+
+    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let src = points(&inputs[0], "kabsch source")?;
+        let dst = points(&inputs[1], "kabsch target")?;
+        let weights = inputs[2].data.clone();
+        let solution = kabsch(&src, &dst, &weights).map_err(kernel_error("kabsch"))?;
+        let outputs = vec![
+            matrix_tensor(solution.pose.rotation.matrix()),
+            vector_tensor(&solution.pose.translation),
+        ];
+        self.saved = Some(KabschSaved {
+            src,
+            dst,
+            weights,
+            solution,
+        });
+        Ok(outputs)
+    }
+
+    fn backward(&self, output_grads: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let KabschSaved {
+            src,
+            dst,
+            weights,
+            solution,
+        } = self.saved.as_ref().ok_or_else(|| TrainerError::Kernel {
+            op: "kabsch".into(),
+            reason: "backward before forward".into(),
+        })?;
+        let g = pose_grad(output_grads)?;
+        let grad = solution
+            .vjp(src, dst, weights, &g)
+            .map_err(kernel_error("kabsch"))?;
+        Ok(vec![
+            points_tensor(&grad.d_src),
+            points_tensor(&grad.d_dst),
+            HostTensor {
+                data: grad.d_weights,
+                shape: vec![weights.len() as i64],
+            },
+        ])
+    }
+}
+
+/// The retraction `T' = T * Exp(xi)`: inputs `(R [3,3], t [3], xi [6])`, outputs
+/// `(R' [3,3], t' [3])`.
+#[derive(Default)]
+pub struct RetractOp {
+    saved: Option<(Se3, Twist)>,
+}
+
+impl BridgedOp for RetractOp {
+    fn name(&self) -> &str {
+        "retract"
+    }
+
+    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let rotation = So3::from_matrix(matrix3(&inputs[0], "retract rotation")?)
+            .map_err(kernel_error("retract"))?;
+        let pose = Se3::new(rotation, vector3(&inputs[1], "retract translation")?);
+        if inputs[2].shape != [6] {
+            return Err(TrainerError::Shape {
+                what: "retract twist".into(),
+                expected: vec![6],
+                got: inputs[2].shape.clone(),
+            });
+        }
+        let xi = Twist::from_column_slice(&inputs[2].data);
+        let moved = pose.retract(&xi);
+        self.saved = Some((pose, xi));
+        Ok(vec![
+            matrix_tensor(moved.rotation.matrix()),
+            vector_tensor(&moved.translation),
+        ])
+    }
+
+    fn backward(&self, output_grads: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let (pose, xi) = self.saved.as_ref().ok_or_else(|| TrainerError::Kernel {
+            op: "retract".into(),
+            reason: "backward before forward".into(),
+        })?;
+        let (g_pose, g_xi) = pose.retract_vjp(xi, &pose_grad(output_grads)?);
+        Ok(vec![
+            matrix_tensor(&g_pose.d_rotation),
+            vector_tensor(&g_pose.d_translation),
+            HostTensor {
+                data: g_xi.iter().copied().collect(),
+                shape: vec![6],
+            },
+        ])
+    }
+}
