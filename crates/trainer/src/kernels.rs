@@ -7,6 +7,10 @@
 use anchorreg_geometry::kabsch::{KabschSolution, kabsch};
 use anchorreg_geometry::se3::PoseGrad;
 use anchorreg_geometry::{Se3, So3, Twist};
+use anchorreg_matching::sinkhorn::{
+    BackwardOptions, PlanGradient, SinkhornOptions, SinkhornOutput, SinkhornProblem, sinkhorn,
+    sinkhorn_backward,
+};
 use nalgebra::{Matrix3, Point3, Vector3};
 
 use crate::TrainerError;
@@ -197,6 +201,87 @@ impl BridgedOp for RetractOp {
             HostTensor {
                 data: g_xi.iter().copied().collect(),
                 shape: vec![6],
+            },
+        ])
+    }
+}
+
+/// Sinkhorn normalization with slack (the matching crate's fast path): inputs
+/// `(scores [m, n], dustbin [])`, output the augmented plan `[m+1, n+1]`. The backward
+/// pass is the implicit-differentiation VJP at the fixed point, exact when the forward
+/// iterations converged.
+pub struct SinkhornOp {
+    options: SinkhornOptions,
+    saved: Option<SinkhornOutput<f64>>,
+}
+
+impl SinkhornOp {
+    /// A Sinkhorn op with the given stopping rule.
+    pub fn new(options: SinkhornOptions) -> Self {
+        Self {
+            options,
+            saved: None,
+        }
+    }
+}
+
+impl BridgedOp for SinkhornOp {
+    fn name(&self) -> &str {
+        "sinkhorn"
+    }
+
+    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let scores = &inputs[0];
+        if scores.shape.len() != 2 {
+            return Err(TrainerError::Shape {
+                what: "sinkhorn scores".into(),
+                expected: vec![-1, -1],
+                got: scores.shape.clone(),
+            });
+        }
+        if inputs[1].data.len() != 1 {
+            return Err(TrainerError::Shape {
+                what: "sinkhorn dustbin score".into(),
+                expected: vec![],
+                got: inputs[1].shape.clone(),
+            });
+        }
+        let (m, n) = (scores.shape[0] as usize, scores.shape[1] as usize);
+        let problem = SinkhornProblem::new(&scores.data, m, n, inputs[1].data[0]);
+        let output = sinkhorn(&problem, &self.options).map_err(|e| TrainerError::Kernel {
+            op: "sinkhorn".into(),
+            reason: e.to_string(),
+        })?;
+        let plan = HostTensor {
+            data: output.plan.clone(),
+            shape: vec![m as i64 + 1, n as i64 + 1],
+        };
+        self.saved = Some(output);
+        Ok(vec![plan])
+    }
+
+    fn backward(&self, output_grads: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let forward = self.saved.as_ref().ok_or_else(|| TrainerError::Kernel {
+            op: "sinkhorn".into(),
+            reason: "backward before forward".into(),
+        })?;
+        let grad = sinkhorn_backward(
+            forward,
+            PlanGradient::Augmented(&output_grads[0].data),
+            &BackwardOptions::default(),
+        )
+        .map_err(|e| TrainerError::Kernel {
+            op: "sinkhorn".into(),
+            reason: e.to_string(),
+        })?;
+        Ok(vec![
+            HostTensor {
+                data: grad.scores,
+                shape: vec![forward.rows as i64, forward.cols as i64],
+            },
+            HostTensor {
+                data: vec![grad.dustbin],
+                shape: vec![],
             },
         ])
     }

@@ -1,5 +1,7 @@
 //! The bridge against pure libtorch autograd on chains of tch and bridged ops.
 
+use anchorreg_matching::sinkhorn::SinkhornOptions;
+use anchorreg_trainer::kernels::{KabschOp, RetractOp, SinkhornOp};
 use anchorreg_trainer::{BridgedOp, HostTensor, Tape, TrainerError};
 use approx::assert_relative_eq;
 use tch::{Kind, Tensor};
@@ -192,12 +194,12 @@ fn a_backward_that_returns_the_wrong_shape_is_an_error() {
     ));
 }
 
-mod kernels {
+mod kabsch {
+
     use super::*;
-    use anchorreg_trainer::kernels::{KabschOp, RetractOp};
 
     /// Weighted Kabsch written with tch ops (autograd through the SVD).
-    fn kabsch_reference(src: &Tensor, dst: &Tensor, w: &Tensor) -> (Tensor, Tensor) {
+    pub fn kabsch_reference(src: &Tensor, dst: &Tensor, w: &Tensor) -> (Tensor, Tensor) {
         let wn = w / w.sum(Kind::Double);
         let mx = (src * wn.unsqueeze(1)).sum_dim_intlist(0, false, Kind::Double);
         let my = (dst * wn.unsqueeze(1)).sum_dim_intlist(0, false, Kind::Double);
@@ -214,7 +216,7 @@ mod kernels {
     }
 
     /// Exp of a translation-first twist written with tch ops (Rodrigues, `|omega| > 0`).
-    fn exp_reference(xi: &Tensor) -> (Tensor, Tensor) {
+    pub fn exp_reference(xi: &Tensor) -> (Tensor, Tensor) {
         let v = xi.narrow(0, 0, 3);
         let w = xi.narrow(0, 3, 3);
         let theta = w.square().sum(Kind::Double).sqrt();
@@ -303,6 +305,125 @@ mod kernels {
             for (g, r) in values(got).iter().zip(values(want)) {
                 assert_relative_eq!(*g, r, epsilon = 1e-7, max_relative = 1e-6);
             }
+        }
+    }
+}
+
+/// SuperGlue's log-domain Sinkhorn with slack written with tch ops, unrolled (the
+/// autograd reference), returning the augmented plan (marginals `[1..1, n]`, `[1..1, m]`).
+fn sinkhorn_reference(scores: &Tensor, alpha: &Tensor, iterations: usize) -> Tensor {
+    let (m, n) = (scores.size()[0], scores.size()[1]);
+    let opts = (Kind::Double, tch::Device::Cpu);
+    let bins0 = alpha.expand([m, 1], false);
+    let bins1 = alpha.expand([1, n], false);
+    let corner = alpha.view([1, 1]);
+    let top = Tensor::cat(&[scores.shallow_clone(), bins0], 1);
+    let bottom = Tensor::cat(&[bins1, corner], 1);
+    let couplings = Tensor::cat(&[top, bottom], 0);
+    let log_a = Tensor::cat(
+        &[
+            Tensor::zeros([m], opts),
+            Tensor::from_slice(&[(n as f64).ln()]),
+        ],
+        0,
+    );
+    let log_b = Tensor::cat(
+        &[
+            Tensor::zeros([n], opts),
+            Tensor::from_slice(&[(m as f64).ln()]),
+        ],
+        0,
+    );
+    let mut f = Tensor::zeros([m + 1], opts);
+    let mut g = Tensor::zeros([n + 1], opts);
+    for _ in 0..iterations {
+        f = &log_a - (&couplings + g.unsqueeze(0)).logsumexp([1], false);
+        g = &log_b - (&couplings + f.unsqueeze(1)).logsumexp([0], false);
+    }
+    (couplings + f.unsqueeze(1) + g.unsqueeze(0)).exp()
+}
+
+/// The chain the trainer runs: Sinkhorn -> tch op -> Kabsch -> retraction -> Sinkhorn,
+/// bridged, against autograd through tch references of every kernel.
+#[test]
+fn sinkhorn_kabsch_retraction_sinkhorn_chain_matches_autograd() {
+    let opts = (Kind::Double, tch::Device::Cpu);
+    let iterations = 300;
+    let make = || {
+        tch::manual_seed(21);
+        let features = Tensor::randn([8, 4], opts).set_requires_grad(true);
+        let alpha = Tensor::from_slice(&[0.5f64])
+            .view([])
+            .set_requires_grad(true);
+        let xi = (Tensor::randn([6], opts) * 0.2).set_requires_grad(true);
+        let points = Tensor::randn([8, 3], opts);
+        let moved = points.shallow_clone() * 0.9 + 0.1;
+        (features, alpha, xi, points, moved)
+    };
+    // Scores of frame-i against frame-j points: a feature similarity of the two views.
+    let scores_of = |f: &Tensor| f.matmul(&f.transpose(0, 1)) * 0.5;
+    let loss_of = |plan: &Tensor| {
+        plan.narrow(0, 0, 8)
+            .narrow(1, 0, 8)
+            .diag(0)
+            .sum(Kind::Double)
+    };
+    let second_scores = |r: &Tensor, t: &Tensor, points: &Tensor, moved: &Tensor| {
+        let p = points.matmul(&r.transpose(0, 1)) + t.unsqueeze(0);
+        -(p.unsqueeze(1) - moved.unsqueeze(0))
+            .square()
+            .sum_dim_intlist(2, false, Kind::Double)
+    };
+
+    // Reference: every kernel in tch ops.
+    let (features, alpha, xi, points, moved) = make();
+    let plan = sinkhorn_reference(&scores_of(&features), &alpha, iterations);
+    let weights = plan.narrow(0, 0, 8).narrow(1, 0, 8).diag(0) * 2.0; // tch op
+    let (r, t) = kabsch::kabsch_reference(&points, &moved, &weights);
+    let (re, te) = kabsch::exp_reference(&xi);
+    let (r2, t2) = (r.matmul(&re), r.matmul(&te) + &t);
+    let plan2 = sinkhorn_reference(
+        &second_scores(&r2, &t2, &points, &moved),
+        &alpha,
+        iterations,
+    );
+    let loss_ref = loss_of(&plan2);
+    let reference = Tensor::run_backward(&[&loss_ref], &[&features, &alpha, &xi], false, false);
+
+    // Bridged: the hand-written kernels.
+    let (features, alpha, xi, points, moved) = make();
+    let options = SinkhornOptions::to_tolerance(1e-12, iterations);
+    let mut tape = Tape::new();
+    let plan = tape
+        .apply(
+            Box::new(SinkhornOp::new(options)),
+            &[&scores_of(&features), &alpha],
+        )
+        .unwrap()
+        .remove(0);
+    let weights = plan.narrow(0, 0, 8).narrow(1, 0, 8).diag(0) * 2.0;
+    let pose = tape
+        .apply(Box::new(KabschOp::default()), &[&points, &moved, &weights])
+        .unwrap();
+    let pose2 = tape
+        .apply(Box::new(RetractOp::default()), &[&pose[0], &pose[1], &xi])
+        .unwrap();
+    let scores2 = second_scores(&pose2[0], &pose2[1], &points, &moved);
+    let plan2 = tape
+        .apply(Box::new(SinkhornOp::new(options)), &[&scores2, &alpha])
+        .unwrap()
+        .remove(0);
+    let loss = loss_of(&plan2);
+    assert_relative_eq!(
+        loss.double_value(&[]),
+        loss_ref.double_value(&[]),
+        max_relative = 1e-8
+    );
+    let bridged = tape.backward(&loss, &[features, alpha, xi]).unwrap();
+
+    for (got, want) in bridged.iter().zip(&reference) {
+        for (g, r) in values(got).iter().zip(values(want)) {
+            assert_relative_eq!(*g, r, epsilon = 1e-6, max_relative = 1e-5);
         }
     }
 }
