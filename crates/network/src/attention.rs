@@ -83,13 +83,12 @@ pub fn linear_attention(q: &Tensor, k: &Tensor, v: &Tensor, key_valid: Option<&T
         Some(valid) => phi_k * valid.to_kind(Kind::Float).unsqueeze(-1),
         None => phi_k,
     };
-    // Dividing the values by L before the sum and multiplying back keeps the [d, d] sums of
-    // large maps in a comfortable f32 range (as LoFTR does).
-    let length = v.size()[1] as f64;
-    let kv = phi_k.transpose(1, 2).matmul(&(v / length));
+    // In f32 the [d, d] sums over even 10^5 tokens stay far from overflow, so LoFTR's
+    // division of the values by L (a guard for half precision) is not needed.
+    let kv = phi_k.transpose(1, 2).matmul(v);
     let k_sum = phi_k.sum_dim_intlist([1].as_slice(), true, Kind::Float);
-    let normaliser = (&phi_q * k_sum).sum_dim_intlist([-1].as_slice(), true, Kind::Float);
-    phi_q.matmul(&kv) * length / normaliser.clamp_min(1e-12)
+    let normaliser = phi_q.matmul(&k_sum.transpose(1, 2));
+    phi_q.matmul(&kv) / normaliser.clamp_min(1e-12)
 }
 
 impl AnchorAttention {
@@ -112,12 +111,15 @@ impl AnchorAttention {
         embedding: Option<&Tensor>,
         key_valid: Option<&Tensor>,
     ) -> Result<Tensor> {
+        self.forward_with_kernel(tokens, embedding, key_valid, self.softmax_for(tokens))
+    }
+
+    /// Whether the configured mode evaluates `tokens [B, L, d]` with the exact softmax.
+    pub(crate) fn softmax_for(&self, tokens: &Tensor) -> bool {
         let length = tokens.size().get(1).copied().unwrap_or(0);
-        let softmax = self
-            .config
+        self.config
             .mode
-            .uses_softmax(usize::try_from(length).unwrap_or(0));
-        self.forward_with_kernel(tokens, embedding, key_valid, softmax)
+            .uses_softmax(usize::try_from(length).unwrap_or(0))
     }
 
     /// [`Self::forward`] with the kernel chosen by the caller: exact softmax when `softmax`,
@@ -131,6 +133,22 @@ impl AnchorAttention {
     ) -> Result<Tensor> {
         ensure_shape(tokens, "tokens", &[None, None, Some(self.dim)])?;
         ensure_float(tokens, "tokens")?;
+        if let Some(r) = embedding {
+            ensure_float(r, "embedding")?;
+        }
+        self.attend(tokens, embedding, key_valid, softmax)
+    }
+
+    /// [`Self::forward_with_kernel`] without the finiteness scans of `tokens` and
+    /// `embedding` (for tensors the network computed itself from validated inputs).
+    pub(crate) fn attend(
+        &self,
+        tokens: &Tensor,
+        embedding: Option<&Tensor>,
+        key_valid: Option<&Tensor>,
+        softmax: bool,
+    ) -> Result<Tensor> {
+        ensure_shape(tokens, "tokens", &[None, None, Some(self.dim)])?;
         let size = tokens.size();
         let (b, l) = (size[0], size[1]);
         if b == 0 || l == 0 {

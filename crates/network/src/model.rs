@@ -233,7 +233,10 @@ impl FeatureNetwork {
         };
         let embedding = self.embedding_for(flat.as_ref())?;
         let tokens = up.view([n, c, h * w]).permute([0, 2, 1]);
-        let z = self.attention.forward(&tokens, embedding.as_ref(), None)?;
+        let softmax = self.attention.softmax_for(&tokens);
+        let z = self
+            .attention
+            .attend(&tokens, embedding.as_ref(), None, softmax)?;
         Ok(z.permute([0, 2, 1]).contiguous().view([n, c, h, w]))
     }
 
