@@ -47,7 +47,7 @@ fn write_matrix4(path: &Path, k: &PinholeCamera) {
 
 /// Writes the fixture scene `scene0000_00` with the given SUN3D frames and returns its
 /// directory; one extra frame (id 100) gets ScanNet's all `-inf` invalid pose and an
-/// undecodable colour file (it must never be read).
+/// undecodable colour and depth files (they must never be read).
 fn write_fixture(frames: &[(usize, u64)]) -> PathBuf {
     let sun3d = threedmatch::open(&common::sun3d_dir()).unwrap();
     let depth_cam = *sun3d.camera();
@@ -59,6 +59,7 @@ fn write_fixture(frames: &[(usize, u64)]) -> PathBuf {
     write_matrix4(&root.join("intrinsic/intrinsic_color.txt"), &cc);
     write_matrix4(&root.join("intrinsic/intrinsic_depth.txt"), &depth_cam);
     std::fs::write(root.join("color/100.jpg"), b"not an image").unwrap();
+    std::fs::write(root.join("depth/100.png"), b"not an image").unwrap();
     std::fs::write(root.join("pose/100.txt"), "-inf -inf -inf -inf\n".repeat(4)).unwrap();
     for &(k, id) in frames {
         let f = sun3d.load(k).unwrap();

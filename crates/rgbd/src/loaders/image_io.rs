@@ -20,6 +20,25 @@ fn bad_image(path: &Path, reason: impl Into<String>) -> RgbdError {
     }
 }
 
+/// A decoder error: truncated or malformed content is a bad image, other I/O failures
+/// stay I/O errors.
+fn decode_error(path: &Path, e: image::ImageError) -> RgbdError {
+    match e {
+        image::ImageError::IoError(source)
+            if !matches!(
+                source.kind(),
+                std::io::ErrorKind::UnexpectedEof | std::io::ErrorKind::InvalidData
+            ) =>
+        {
+            io_error(path, source)
+        }
+        image::ImageError::IoError(source) => {
+            bad_image(path, format!("truncated or corrupt image data: {source}"))
+        }
+        other => bad_image(path, other.to_string()),
+    }
+}
+
 /// Decodes an image, guessing the format from its content (a PNG named `.jpg` still
 /// reads). A missing file is [`RgbdError::Io`], an undecodable one [`RgbdError::BadImage`].
 fn decode(path: &Path) -> Result<DynamicImage, RgbdError> {
@@ -30,10 +49,7 @@ fn decode(path: &Path) -> Result<DynamicImage, RgbdError> {
     if reader.format().is_none() {
         return Err(bad_image(path, "unrecognised image format"));
     }
-    reader.decode().map_err(|e| match e {
-        image::ImageError::IoError(source) => io_error(path, source),
-        other => bad_image(path, other.to_string()),
-    })
+    reader.decode().map_err(|e| decode_error(path, e))
 }
 
 /// Width and height from the image header, without decoding the pixels.
@@ -45,10 +61,7 @@ pub fn image_size(path: &Path) -> Result<(u32, u32), RgbdError> {
     if reader.format().is_none() {
         return Err(bad_image(path, "unrecognised image format"));
     }
-    reader.into_dimensions().map_err(|e| match e {
-        image::ImageError::IoError(source) => io_error(path, source),
-        other => bad_image(path, other.to_string()),
-    })
+    reader.into_dimensions().map_err(|e| decode_error(path, e))
 }
 
 /// An 8-bit RGB image, row-major.

@@ -60,6 +60,27 @@ pub fn open(dir: &Path) -> Result<Sequence, RgbdError> {
             path: dir.to_path_buf(),
         });
     }
+    // Colour and depth must come in pairs; a lone file is reported, not skipped.
+    let depth_dir = dir.join("depth");
+    let depth_ids: std::collections::BTreeSet<u64> = list_dir(&depth_dir)?
+        .iter()
+        .filter_map(|n| n.strip_suffix(".png").and_then(|s| s.parse().ok()))
+        .collect();
+    let color_ids: std::collections::BTreeSet<u64> = frames.iter().map(|f| f.0).collect();
+    if let Some(id) = color_ids.symmetric_difference(&depth_ids).next() {
+        let path = if color_ids.contains(id) {
+            depth_dir.join(format!("{id}.png"))
+        } else {
+            color_dir.join(format!("{id}.jpg"))
+        };
+        return Err(RgbdError::Io {
+            path,
+            source: std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                "required by the ScanNet layout",
+            ),
+        });
+    }
     let scene = dir_name(dir);
     let mut entries = Vec::with_capacity(frames.len());
     for (number, color_name) in frames {

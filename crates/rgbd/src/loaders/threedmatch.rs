@@ -35,6 +35,17 @@ fn color_frame_number(name: &str) -> Option<u64> {
     digits.parse().ok()
 }
 
+/// The error for a file the layout requires but the directory lacks.
+fn missing_file(path: PathBuf) -> RgbdError {
+    RgbdError::Io {
+        path,
+        source: std::io::Error::new(
+            std::io::ErrorKind::NotFound,
+            "required by the 3DMatch layout",
+        ),
+    }
+}
+
 /// Finds `camera-intrinsics.txt` in `dir` or its parent (the scene directory).
 fn find_intrinsics(dir: &Path) -> Result<PathBuf, RgbdError> {
     let here = dir.join(INTRINSICS_FILE);
@@ -62,10 +73,20 @@ pub fn open(dir: &Path) -> Result<Sequence, RgbdError> {
     let intrinsics_path = find_intrinsics(dir)?;
     let intrinsics = parse_intrinsics3(&read_text(&intrinsics_path)?, &intrinsics_path)?;
 
-    let mut frames: Vec<(u64, String)> = list_dir(dir)?
-        .into_iter()
-        .filter_map(|name| color_frame_number(&name).map(|n| (n, name)))
+    let names: std::collections::HashSet<String> = list_dir(dir)?.into_iter().collect();
+    let mut frames: Vec<(u64, String)> = names
+        .iter()
+        .filter_map(|name| color_frame_number(name).map(|n| (n, name.clone())))
         .collect();
+    // A depth image without its colour image is reported, not skipped.
+    for name in &names {
+        if let Some(stem) = name.strip_suffix(".depth.png")
+            && !names.contains(&format!("{stem}.color.png"))
+            && !names.contains(&format!("{stem}.color.jpg"))
+        {
+            return Err(missing_file(dir.join(format!("{stem}.color.png"))));
+        }
+    }
     frames.sort();
     if frames.is_empty() {
         return Err(RgbdError::EmptySequence {
@@ -90,6 +111,10 @@ pub fn open(dir: &Path) -> Result<Sequence, RgbdError> {
             .split_once(".color.")
             .map(|(stem, _)| stem.to_string())
             .unwrap_or_else(|| format!("frame-{number:06}"));
+        let depth_name = format!("{stem}.depth.png");
+        if !names.contains(&depth_name) {
+            return Err(missing_file(dir.join(depth_name)));
+        }
         let pose_path = dir.join(format!("{stem}.pose.txt"));
         let Some(pose) = parse_pose(&read_text(&pose_path)?, &pose_path)? else {
             continue;
@@ -98,7 +123,7 @@ pub fn open(dir: &Path) -> Result<Sequence, RgbdError> {
             frame_id: number,
             name: stem.clone(),
             color_path: dir.join(&color_name),
-            depth_path: dir.join(format!("{stem}.depth.png")),
+            depth_path: dir.join(depth_name),
             pose: Some(pose),
             timestamp: number as f64,
         });
