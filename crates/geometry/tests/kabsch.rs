@@ -178,6 +178,54 @@ fn vjp_of_a_registration_loss_matches_finite_differences() {
 }
 
 #[test]
+fn vjp_matches_finite_differences_over_the_example_rotations() {
+    // dL/dw for a generic linear loss, at near-identity and near-pi relative rotations.
+    let mut rng = ChaCha8Rng::seed_from_u64(25);
+    let src = cloud(&mut rng, 6);
+    let w: Vec<f64> = (0..6).map(|_| rng.random_range(0.3..1.5)).collect();
+    for xi in example_twists() {
+        let truth = Se3::exp(&xi);
+        let dst: Vec<_> = src
+            .iter()
+            .map(|p| {
+                truth.transform_point(p)
+                    + Vector3::from_fn(|_, _| 0.02 * rng.random_range(-1.0..1.0))
+            })
+            .collect();
+        let g = PoseGrad {
+            d_rotation: Matrix3::from_fn(|_, _| rng.random_range(-1.0..1.0)),
+            d_translation: Vector3::from_fn(|_, _| rng.random_range(-1.0..1.0)),
+        };
+        let pair = |p: &Se3| {
+            g.d_rotation.component_mul(p.rotation.matrix()).sum()
+                + g.d_translation.dot(&p.translation)
+        };
+        let sol = kabsch(&src, &dst, &w).unwrap();
+        let grad = sol.vjp(&src, &dst, &w, &g).unwrap();
+        let fd_w = gradient(|x| pair(&kabsch(&src, &dst, x).unwrap().pose), &w, 1e-6);
+        for k in 0..6 {
+            assert_relative_eq!(grad.d_weights[k], fd_w[k], epsilon = 1e-6);
+        }
+        let flat: Vec<f64> = src.iter().flat_map(|p| p.coords.iter().copied()).collect();
+        let fd_src = gradient(
+            |x| {
+                let s: Vec<_> = (0..6)
+                    .map(|k| Point3::new(x[3 * k], x[3 * k + 1], x[3 * k + 2]))
+                    .collect();
+                pair(&kabsch(&s, &dst, &w).unwrap().pose)
+            },
+            &flat,
+            1e-6,
+        );
+        for k in 0..6 {
+            for c in 0..3 {
+                assert_relative_eq!(grad.d_src[k][c], fd_src[3 * k + c], epsilon = 1e-6);
+            }
+        }
+    }
+}
+
+#[test]
 fn gradient_stays_finite_at_a_repeated_signed_singular_value() {
     // A planar source mirrored onto itself: det(U V^T) < 0 and sigma_2 = sigma_3 is
     // approached; the clamp keeps the gradient finite.

@@ -386,3 +386,64 @@ mod se3_vjp {
         }
     }
 }
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn twist_strategy() -> impl Strategy<Value = Twist> {
+        // Rotation vectors up to just below pi in norm, translations up to 5 m.
+        (
+            prop::array::uniform3(-5.0f64..5.0),
+            prop::array::uniform3(-1.0f64..1.0),
+            0.0f64..(std::f64::consts::PI - 1e-6),
+        )
+            .prop_filter("non-zero axis", |(_, a, _)| {
+                Vector3::new(a[0], a[1], a[2]).norm() > 1e-3
+            })
+            .prop_map(|(v, a, theta)| {
+                let axis = Vector3::new(a[0], a[1], a[2]).normalize();
+                se3::twist(&Vector3::new(v[0], v[1], v[2]), &(theta * axis))
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        #[test]
+        fn se3_exp_log_round_trip(xi in twist_strategy()) {
+            let back = Se3::exp(&xi).log();
+            prop_assert!((back - xi).norm() < 1e-8 * (1.0 + xi.norm()), "{back} vs {xi}");
+        }
+
+        #[test]
+        fn so3_log_exp_round_trip(xi in twist_strategy()) {
+            let r = So3::exp(&se3::omega(&xi));
+            let again = So3::exp(&r.log());
+            prop_assert!((again.matrix() - r.matrix()).norm() < 1e-12);
+        }
+
+        #[test]
+        fn group_axioms_hold(a in twist_strategy(), b in twist_strategy(), c in twist_strategy()) {
+            let (ta, tb, tc) = (Se3::exp(&a), Se3::exp(&b), Se3::exp(&c));
+            let assoc = ((ta * tb) * tc).to_matrix4() - (ta * (tb * tc)).to_matrix4();
+            prop_assert!(assoc.norm() < 1e-10);
+            let inv = (ta * ta.inverse()).to_matrix4() - nalgebra::Matrix4::identity();
+            prop_assert!(inv.norm() < 1e-12);
+            let inv_prod = (ta * tb).inverse().to_matrix4() - (tb.inverse() * ta.inverse()).to_matrix4();
+            prop_assert!(inv_prod.norm() < 1e-10);
+            // Exp(-xi) is the inverse of Exp(xi); the adjoint is a homomorphism.
+            let neg = (Se3::exp(&-a) * ta).to_matrix4() - nalgebra::Matrix4::identity();
+            prop_assert!(neg.norm() < 1e-12);
+            let adj = (ta * tb).adjoint() - ta.adjoint() * tb.adjoint();
+            prop_assert!(adj.norm() < 1e-10);
+        }
+
+        #[test]
+        fn retract_then_local_is_the_identity(a in twist_strategy(), xi in twist_strategy()) {
+            let t = Se3::exp(&a);
+            let back = t.local(&t.retract(&xi));
+            prop_assert!((back - xi).norm() < 1e-8 * (1.0 + xi.norm()));
+        }
+    }
+}
