@@ -207,3 +207,35 @@ fn bad_input_is_a_typed_error() {
     assert!(refine_anchor_points(&s.cams, &s.poses_cw, &s.init, &s.obs, &bad_loss).is_err());
     assert!(anchor_from_depth(&s.cams[0], &s.poses_cw[0], &Point2::new(1.0, 2.0), 0.0).is_err());
 }
+
+#[test]
+fn joint_refinement_recovers_perturbed_poses() {
+    use anchorreg_geometry::lm::refine_anchors_and_poses;
+    let s = setup(40, 0.0, 0.05, 5);
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let mut noisy = s.poses_cw.clone();
+    for p in noisy.iter_mut().skip(2) {
+        let d =
+            Twist::from_fn(|i, _| rng.random_range(-1.0..1.0) * if i < 3 { 0.02 } else { 0.01 });
+        *p = p.retract(&d);
+    }
+    // Frames 0 and 1 fixed: distinct centres remove the scale gauge.
+    let o = LmOptions {
+        max_iterations: 100,
+        ..LmOptions::default()
+    };
+    let out = refine_anchors_and_poses(&s.cams, &noisy, &s.init, &s.obs, &[0, 1], &o).unwrap();
+    assert!(out.converged);
+    assert!(out.final_cost < 1e-10, "final cost {}", out.final_cost);
+    for (a, b) in out.poses_cw.iter().zip(&s.poses_cw) {
+        assert_relative_eq!(a.to_matrix4(), b.to_matrix4(), epsilon = 1e-6);
+    }
+    for (a, b) in out.points.iter().zip(&s.truth) {
+        assert_relative_eq!(*a, *b, epsilon = 1e-6);
+    }
+    // Point-only refinement with the wrong poses cannot reach zero cost.
+    let points_only = refine_anchor_points(&s.cams, &noisy, &s.init, &s.obs, &o).unwrap();
+    assert!(points_only.final_cost > 1e3 * out.final_cost.max(1e-12));
+    assert!(refine_anchors_and_poses(&s.cams, &noisy, &s.init, &s.obs, &[], &o).is_err());
+    assert!(refine_anchors_and_poses(&s.cams, &noisy, &s.init, &s.obs, &[7], &o).is_err());
+}

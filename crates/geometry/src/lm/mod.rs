@@ -14,13 +14,17 @@
 //! decreases (then `lambda /= 10`), otherwise `lambda *= 10` and the step is retried.
 //! Poses are held fixed, so every anchor is an independent 3x3 problem (solved in
 //! parallel). Points are initialized from depth back-projection ([`anchor_from_depth`]).
+//! [`refine_anchors_and_poses`] optionally refines the poses too (bundle adjustment with a
+//! Schur complement on the points; see `joint.rs`).
 //!
 //! Typed errors: an anchor with fewer than `min_observations` observations, an
 //! observation of a frame that does not exist, non-finite input, or an initial point
 //! behind (or closer than `min_depth` to) a camera that observes it.
 
+mod joint;
 mod robust;
 
+pub use joint::{JointRefinement, refine_anchors_and_poses};
 pub use robust::RobustLoss;
 
 use nalgebra::{Matrix3, Point2, Point3, Vector3};
