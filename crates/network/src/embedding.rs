@@ -16,19 +16,19 @@
 
 use tch::{Kind, Tensor};
 
-use crate::tensor_util::{ensure_float, ensure_shape};
+use crate::tensor_util::{ensure_finite, ensure_shape};
 use crate::{NetworkError, Result};
 
 /// Back-projected points and anchors of a batch of frames, all in each frame's own camera
 /// coordinates (metres).
 #[derive(Debug, Clone, Copy)]
 pub struct AnchorGeometry<'a> {
-    /// `[N, 3, h, w]`: the 3D point of every pixel of the 1/2-resolution grid (any value where
-    /// `point_valid` is false).
+    /// `[N, 3, h, w]`: the 3D point of every pixel of the 1/2-resolution grid (any value,
+    /// NaN included, where `point_valid` is false).
     pub points: &'a Tensor,
     /// `[N, h, w]`, boolean or 0/1: which pixels have a point (valid depth). `None`: all.
     pub point_valid: Option<&'a Tensor>,
-    /// `[N, K, 3]`: the anchor points of each frame.
+    /// `[N, K, 3]`: the anchor points of each frame (any value where `anchor_valid` is false).
     pub anchors: &'a Tensor,
     /// `[N, K]`, boolean or 0/1: which anchors exist (frames may have fewer than `K`).
     /// `None`: all.
@@ -60,34 +60,49 @@ impl AnchorGeometry<'_> {
             "points",
             &[Some(frames), Some(3), Some(h), Some(w)],
         )?;
-        ensure_float(self.points, "points")?;
         ensure_shape(self.anchors, "anchors", &[Some(frames), None, Some(3)])?;
-        ensure_float(self.anchors, "anchors")?;
+        for (t, name) in [(self.points, "points"), (self.anchors, "anchors")] {
+            if !t.is_floating_point() {
+                return Err(NetworkError::InputValue {
+                    name,
+                    reason: format!("kind {:?} is not a floating-point kind", t.kind()),
+                });
+            }
+        }
         let k = self.anchors.size()[1];
         let point_valid = match self.point_valid {
             Some(v) => {
                 ensure_shape(v, "point_valid", &[Some(frames), Some(h), Some(w)])?;
-                v.to_device(device).to_kind(Kind::Bool).to_kind(Kind::Float)
+                v.to_device(device).to_kind(Kind::Bool)
             }
-            None => Tensor::ones([frames, h, w], (Kind::Float, device)),
+            None => Tensor::ones([frames, h, w], (Kind::Bool, device)),
         };
         let anchor_valid = match self.anchor_valid {
             Some(v) => {
                 ensure_shape(v, "anchor_valid", &[Some(frames), Some(k)])?;
-                v.to_device(device).to_kind(Kind::Bool).to_kind(Kind::Float)
+                v.to_device(device).to_kind(Kind::Bool)
             }
-            None => Tensor::ones([frames, k], (Kind::Float, device)),
+            None => Tensor::ones([frames, k], (Kind::Bool, device)),
         };
+        // Invalid entries may hold anything (NaN for missing depth): zero them, then require
+        // the valid ones to be finite.
+        let points = self
+            .points
+            .to_device(device)
+            .to_kind(Kind::Float)
+            .masked_fill(&point_valid.logical_not().unsqueeze(1), 0.0);
+        ensure_finite(&points, "points")?;
+        let anchors = self
+            .anchors
+            .to_device(device)
+            .to_kind(Kind::Float)
+            .masked_fill(&anchor_valid.logical_not().unsqueeze(-1), 0.0);
+        ensure_finite(&anchors, "anchors")?;
         Ok(FlatGeometry {
-            points: self
-                .points
-                .to_device(device)
-                .to_kind(Kind::Float)
-                .view([frames, 3, h * w])
-                .permute([0, 2, 1]),
-            point_valid: point_valid.view([frames, h * w]),
-            anchors: self.anchors.to_device(device).to_kind(Kind::Float),
-            anchor_valid,
+            points: points.view([frames, 3, h * w]).permute([0, 2, 1]),
+            point_valid: point_valid.to_kind(Kind::Float).view([frames, h * w]),
+            anchors,
+            anchor_valid: anchor_valid.to_kind(Kind::Float),
         })
     }
 }

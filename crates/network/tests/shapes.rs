@@ -128,3 +128,32 @@ fn mismatched_point_grid_is_a_shape_error() {
         other => panic!("unexpected {other:?}"),
     }
 }
+
+#[test]
+fn invalid_pixels_may_hold_nan_points_but_valid_ones_may_not() {
+    let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 16).unwrap();
+    let images = common::images(2, 64);
+    let g = common::geometry(2, 64, 4);
+    let features = tch::no_grad(|| net.extract(&images, false))
+        .unwrap()
+        .features;
+    let z = tch::no_grad(|| net.refine(&features, Some(&g.view()))).unwrap();
+    let invalid = g.point_valid.logical_not().unsqueeze(1);
+    let nan_points = g.points.masked_fill(&invalid, f64::NAN);
+    let with_nan = anchorreg_network::AnchorGeometry {
+        points: &nan_points,
+        ..g.view()
+    };
+    let z_nan = tch::no_grad(|| net.refine(&features, Some(&with_nan))).unwrap();
+    assert!(common::bit_equal(&z, &z_nan));
+
+    let all_nan = g.points.full_like(f64::NAN);
+    let bad = anchorreg_network::AnchorGeometry {
+        points: &all_nan,
+        ..g.view()
+    };
+    assert!(matches!(
+        net.refine(&features, Some(&bad)),
+        Err(NetworkError::InputValue { name: "points", .. })
+    ));
+}
