@@ -158,13 +158,13 @@ pub enum GeometryError {
         /// Which decomposition.
         what: &'static str,
     },
-    /// A block whose projection onto SO(3) is not differentiable (repeated or vanishing
-    /// singular values), so no vector-Jacobian product exists there.
-    #[error("projection of view {view}'s block onto SO(3) is degenerate (gap {gap:.3e})")]
+    /// A synchronization row block that is zero or non-finite, so its projection onto
+    /// SO(3) has no vector-Jacobian product.
+    #[error("projection of view {view}'s block onto SO(3) is degenerate (sigma_1 {gap:.3e})")]
     DegenerateProjection {
         /// The view whose block is degenerate.
         view: usize,
-        /// The smallest `s_k + s_l` of the signed singular values.
+        /// The block's largest singular value.
         gap: f64,
     },
 }

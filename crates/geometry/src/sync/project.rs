@@ -11,13 +11,15 @@
 //! `dL/dA = R V [ (K - K^T) / (h_k + h_l) ] V^T` with `K = V^T R^T G V`
 //!
 //! (element-wise division, zero diagonal). It exists while every `h_k + h_l > 0`, i.e.
-//! away from blocks whose two smallest signed singular values cancel.
+//! away from blocks whose two smallest signed singular values cancel (where the nearest
+//! rotation is not unique). As in the Kabsch VJP, the denominators are clamped from below
+//! at `1e-6 sigma_1` so that such blocks give a large but finite gradient instead of
+//! stopping training; only a zero or non-finite block is refused.
 
 use nalgebra::{Matrix3, Vector3};
 
-/// Relative size of `h_k + h_l` (against the largest singular value) below which the
-/// projection counts as non-differentiable.
-const GAP_RTOL: f64 = 1e-12;
+/// Floor of the denominators `h_k + h_l`, relative to the largest singular value.
+const GAP_RTOL: f64 = 1e-6;
 
 /// A block projected onto SO(3), with what its VJP needs.
 #[derive(Debug, Clone, Copy)]
@@ -53,25 +55,21 @@ pub(crate) fn project_to_so3(a: &Matrix3<f64>) -> Projection {
 }
 
 impl Projection {
-    /// `dL/dA` from `g = dL/dR` (module docs); `Err(gap)` with the smallest `h_k + h_l`
-    /// when the projection is not differentiable.
+    /// `dL/dA` from `g = dL/dR` (module docs), with the denominators clamped at
+    /// `1e-6 sigma_1`; `Err(sigma_1)` for a zero or non-finite block.
     pub(crate) fn vjp(&self, g: &Matrix3<f64>) -> Result<Matrix3<f64>, f64> {
-        let scale = self.h.abs().max().max(f64::MIN_POSITIVE);
-        let mut gap = f64::INFINITY;
-        for k in 0..3 {
-            for l in (k + 1)..3 {
-                gap = gap.min(self.h[k] + self.h[l]);
-            }
+        let sigma_1 = self.h.abs().max();
+        if !sigma_1.is_finite() || sigma_1 <= 0.0 {
+            return Err(sigma_1);
         }
-        if gap.is_nan() || gap <= GAP_RTOL * scale {
-            return Err(gap);
-        }
+        let floor = GAP_RTOL * sigma_1;
         let k = self.v.transpose() * self.rotation.transpose() * g * self.v;
         let mut q = Matrix3::zeros();
         for a in 0..3 {
             for b in 0..3 {
                 if a != b {
-                    q[(a, b)] = (k[(a, b)] - k[(b, a)]) / (self.h[a] + self.h[b]);
+                    let den = (self.h[a] + self.h[b]).max(floor);
+                    q[(a, b)] = (k[(a, b)] - k[(b, a)]) / den;
                 }
             }
         }
@@ -154,9 +152,12 @@ mod tests {
     }
 
     #[test]
-    fn vjp_refuses_degenerate_blocks() {
-        // Two vanishing singular values: h_2 + h_3 = 0.
+    fn vjp_is_finite_on_degenerate_blocks_and_refuses_zero_ones() {
+        // Two vanishing singular values: h_2 + h_3 = 0, clamped.
         let rank_one = Matrix3::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-        assert!(project_to_so3(&rank_one).vjp(&Matrix3::identity()).is_err());
+        let g = Matrix3::new(0.3, -1.0, 0.2, 0.5, 0.1, -0.7, 0.9, 0.4, 0.0);
+        let d = project_to_so3(&rank_one).vjp(&g).unwrap();
+        assert!(d.iter().all(|v| v.is_finite()));
+        assert!(project_to_so3(&Matrix3::zeros()).vjp(&g).is_err());
     }
 }

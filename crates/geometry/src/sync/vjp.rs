@@ -51,9 +51,11 @@ impl ViewGraph {
     /// with respect to output pose `j` (camera-to-world), returns its gradients with
     /// respect to the pairwise poses, the confidences and the warm start (module docs).
     ///
-    /// Errors on mismatched lengths, non-finite input, and where a block's projection onto
-    /// SO(3) is not differentiable ([`GeometryError::DegenerateProjection`]). With two
-    /// views the step is the pairwise pose itself: only that edge's pose gets a gradient.
+    /// Errors on mismatched lengths and non-finite input, and with
+    /// [`GeometryError::DegenerateProjection`] where a row block `A_j` is zero. Blocks
+    /// whose nearest rotation is not unique get a clamped, finite gradient (see the SVD
+    /// projection). With two views the step is the pairwise pose itself: only that edge's
+    /// pose gets a gradient.
     pub fn step_vjp(
         &self,
         warm: &[Se3],
