@@ -7,6 +7,14 @@
 //!   camera `j`: `x_j = T_ij * x_i`.
 //! - A twist `xi` in se(3) is stored translation first, `xi = [v; omega]`, and pose
 //!   updates are applied by the right retraction `T * Exp(xi)`.
+//! - Gradients with respect to a pose are [`PoseGrad`]s: `dL/dR` (3x3, `R` as an
+//!   unconstrained matrix) and `dL/dt`; [`PoseGrad::right_tangent`] converts to a twist.
+//!
+//! Modules: [`so3`] and [`se3`] (Lie groups, Jacobians, VJPs), [`rot6d`] (6D rotations),
+//! [`quaternion`] (quaternions, TUM lines), [`kabsch`] (weighted Kabsch and its VJP),
+//! [`camera`] (pinhole camera), [`sampson`] (the geometric cost and its VJP), [`lm`]
+//! (anchor refinement), [`sync`] (transformation synchronization), [`metrics`]
+//! (registration metrics), [`numdiff`] (finite-difference checks).
 
 pub mod camera;
 pub mod error;

@@ -430,7 +430,8 @@ mod properties {
             prop_assert!(assoc.norm() < 1e-10);
             let inv = (ta * ta.inverse()).to_matrix4() - nalgebra::Matrix4::identity();
             prop_assert!(inv.norm() < 1e-12);
-            let inv_prod = (ta * tb).inverse().to_matrix4() - (tb.inverse() * ta.inverse()).to_matrix4();
+            let inv_prod =
+                (ta * tb).inverse().to_matrix4() - (tb.inverse() * ta.inverse()).to_matrix4();
             prop_assert!(inv_prod.norm() < 1e-10);
             // Exp(-xi) is the inverse of Exp(xi); the adjoint is a homomorphism.
             let neg = (Se3::exp(&-a) * ta).to_matrix4() - nalgebra::Matrix4::identity();

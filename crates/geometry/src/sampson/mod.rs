@@ -22,8 +22,8 @@
 //! branch depths below `min_depth` are clamped (the depth then gets no gradient).
 //!
 //! [`geometric_cost_vjp`] is the backward pass, producing the pose gradient as a
-//! [`PoseGrad`] (`dL/dR`, `dL/dt`, like Kabsch) and the gradients for the pixels and
-//! points; see `vjp.rs`.
+//! [`PoseGrad`](crate::PoseGrad) (`dL/dR`, `dL/dt`, like Kabsch) and the gradients for the
+//! pixels and points; see `vjp.rs`.
 //!
 //! ```
 //! # use anchorreg_geometry::sampson::{geometric_cost, CostKind, SampsonOptions};
@@ -34,9 +34,13 @@
 //! let t_ij = Se3::exp(&Twist::new(0.2, 0.0, 0.05, 0.0, 0.1, 0.0));
 //! let x_r = [Point3::new(0.1, -0.2, 2.0), Point3::new(-0.4, 0.3, 3.0)];
 //! let u_r: Vec<_> = x_r.iter().map(|p| cam.project(p).unwrap()).collect();
-//! let mut u_s: Vec<_> = x_r.iter().map(|p| cam.project(&t_ij.transform_point(p)).unwrap()).collect();
+//! let mut u_s: Vec<_> = x_r
+//!     .iter()
+//!     .map(|p| cam.project(&t_ij.transform_point(p)).unwrap())
+//!     .collect();
 //! u_s[1].y += 2.0; // move the second match off its epipolar line
-//! let cost = geometric_cost(&t_ij, &cam, &cam, &u_r, &u_s, None, &SampsonOptions::default()).unwrap();
+//! let opts = SampsonOptions::default();
+//! let cost = geometric_cost(&t_ij, &cam, &cam, &u_r, &u_s, None, &opts).unwrap();
 //! assert_eq!(cost.kind, CostKind::Sampson);
 //! assert_relative_eq!(cost.errors[0], 0.0, epsilon = 1e-12);
 //! assert!(cost.errors[1] > 0.0 && cost.errors[1] <= 4.0 + 1e-9);
@@ -186,7 +190,7 @@ pub(crate) fn validate(
         return Err(GeometryError::InvalidValue {
             what: "baseline |t| (m)",
             value: baseline,
-            reason: "below min_baseline, and no points x_r were given for the reprojection fallback",
+            reason: "below min_baseline and no points x_r given for the reprojection fallback",
         });
     }
     Ok(CostKind::Reprojection)
