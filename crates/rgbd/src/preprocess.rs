@@ -216,7 +216,8 @@ pub fn resample_depth_nearest(
     Ok(out)
 }
 
-/// The camera of the crop `[x0, x0 + width) x [y0, y0 + height)` of `camera`'s image.
+/// The camera of the crop `[x0, x0 + width) x [y0, y0 + height)` of `camera`'s image
+/// (`c' = c - x0`; [`PinholeCamera::crop`]).
 pub fn crop_camera(
     camera: &PinholeCamera,
     x0: u32,
@@ -224,51 +225,28 @@ pub fn crop_camera(
     width: u32,
     height: u32,
 ) -> Result<PinholeCamera, RgbdError> {
-    if x0.checked_add(width).is_none_or(|e| e > camera.width)
-        || y0.checked_add(height).is_none_or(|e| e > camera.height)
-    {
-        return Err(RgbdError::InvalidArgument {
-            reason: format!(
-                "crop {width}x{height} at ({x0}, {y0}) exceeds the {}x{} image",
-                camera.width, camera.height
-            ),
-        });
-    }
-    PinholeCamera::new(
-        camera.fx,
-        camera.fy,
-        camera.cx - f64::from(x0),
-        camera.cy - f64::from(y0),
-        width,
-        height,
-    )
-    .map_err(|source| RgbdError::Geometry {
-        context: "cropped camera".into(),
-        source,
-    })
+    camera
+        .crop(x0, y0, width, height)
+        .map_err(|source| RgbdError::Geometry {
+            context: "cropped camera".into(),
+            source,
+        })
 }
 
 /// The camera of `camera`'s image resized to `width x height`
-/// (`f' = f * s`, `c' = (c + 1/2) * s - 1/2` per axis, `s = new / old`).
+/// (`f' = f * s`, `c' = (c + 1/2) * s - 1/2` per axis, `s = new / old`;
+/// [`PinholeCamera::resize`]).
 pub fn resize_camera(
     camera: &PinholeCamera,
     width: u32,
     height: u32,
 ) -> Result<PinholeCamera, RgbdError> {
-    let sx = f64::from(width) / f64::from(camera.width);
-    let sy = f64::from(height) / f64::from(camera.height);
-    PinholeCamera::new(
-        camera.fx * sx,
-        camera.fy * sy,
-        (camera.cx + 0.5) * sx - 0.5,
-        (camera.cy + 0.5) * sy - 0.5,
-        width,
-        height,
-    )
-    .map_err(|source| RgbdError::Geometry {
-        context: "resized camera".into(),
-        source,
-    })
+    camera
+        .resize(width, height)
+        .map_err(|source| RgbdError::Geometry {
+            context: "resized camera".into(),
+            source,
+        })
 }
 
 fn check_frame(frame: &RgbdFrame) -> Result<(), RgbdError> {
