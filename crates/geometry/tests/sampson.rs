@@ -5,7 +5,7 @@
 use anchorreg_geometry::numdiff::gradient;
 use anchorreg_geometry::sampson::{
     CostKind, SampsonOptions, fundamental_matrix, geometric_cost, geometric_cost_matrix,
-    geometric_cost_vjp, reprojection_error, sampson_error,
+    geometric_cost_matrix_vjp, geometric_cost_vjp, reprojection_error, sampson_error,
 };
 use anchorreg_geometry::so3::So3;
 use anchorreg_geometry::{GeometryError, PinholeCamera, Se3, Twist};
@@ -319,4 +319,62 @@ fn reprojection_vjp_matches_finite_differences() {
         Vector3::new(1e-4, -2e-4, 0.0),
     );
     check_vjp(&t, &scene(&t, 6, 3.0, 11), 12);
+}
+
+#[test]
+fn dense_matrix_vjp_matches_finite_differences() {
+    let (ci, cj) = cams();
+    let o = SampsonOptions::default();
+    let small = Se3::new(
+        So3::exp(&Vector3::new(0.1, 0.0, 0.0)),
+        Vector3::new(1e-4, 0.0, 0.0),
+    );
+    for t in [pose(), small] {
+        let s = scene(&t, 4, 2.0, 13);
+        let mut rng = ChaCha8Rng::seed_from_u64(14);
+        let g: Vec<f64> = (0..12).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let us = &s.u_s[..3];
+        let loss = |t: &Se3, ur: &[Point2<f64>], us: &[Point2<f64>]| -> f64 {
+            let c = geometric_cost_matrix(t, &ci, &cj, ur, us, Some(&s.x_r), &o).unwrap();
+            c.errors.iter().zip(&g).map(|(e, g)| e * g).sum()
+        };
+        let grad =
+            geometric_cost_matrix_vjp(&t, &ci, &cj, &s.u_r, us, Some(&s.x_r), &o, &g).unwrap();
+        assert_eq!(
+            (grad.d_u_r.len(), grad.d_u_s.len(), grad.d_x_r.len()),
+            (4, 3, 4)
+        );
+        let scale = 1.0 + grad.pose.d_rotation.norm() + grad.pose.d_translation.norm();
+        let fd = gradient(|x| loss(&pose_from(x), &s.u_r, us), &pose_params(&t), 1e-7);
+        for k in 0..3 {
+            assert_relative_eq!(
+                grad.pose.d_translation[k],
+                fd[9 + k],
+                epsilon = 1e-5 * scale
+            );
+        }
+        let flat: Vec<f64> = us.iter().flat_map(|q| [q.x, q.y]).collect();
+        let fd_us = gradient(
+            |x| {
+                loss(
+                    &t,
+                    &s.u_r,
+                    &(0..3)
+                        .map(|k| Point2::new(x[2 * k], x[2 * k + 1]))
+                        .collect::<Vec<_>>(),
+                )
+            },
+            &flat,
+            1e-5,
+        );
+        for k in 0..3 {
+            for c in 0..2 {
+                assert_relative_eq!(grad.d_u_s[k][c], fd_us[2 * k + c], epsilon = 1e-6);
+            }
+        }
+    }
+    assert!(matches!(
+        geometric_cost_matrix_vjp(&pose(), &ci, &cj, &[], &[], None, &o, &[1.0]),
+        Err(GeometryError::LengthMismatch { .. })
+    ));
 }

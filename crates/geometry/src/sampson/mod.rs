@@ -53,7 +53,7 @@ use nalgebra::{Matrix3, Point2, Point3, Vector3};
 use crate::so3::hat;
 use crate::{GeometryError, PinholeCamera, Se3};
 
-pub use vjp::{GeometricCostGrad, geometric_cost_vjp};
+pub use vjp::{GeometricCostGrad, geometric_cost_matrix_vjp, geometric_cost_vjp};
 
 /// Denominators of the Sampson error below this count as zero.
 const DENOMINATOR_EPS: f64 = 1e-24;

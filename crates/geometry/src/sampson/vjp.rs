@@ -154,3 +154,76 @@ fn reprojection_vjp(
         out.d_u_s[k] = -2.0 * g * rho;
     }
 }
+
+/// The vector-Jacobian product of
+/// [`geometric_cost_matrix`](super::geometric_cost_matrix): `d_errors` is row-major
+/// `u_r.len() x u_s.len()`; the returned `d_u_r` and `d_x_r` have one entry per row and
+/// `d_u_s` one per column (each summed over the other index).
+pub fn geometric_cost_matrix_vjp(
+    t_ij: &Se3,
+    cam_i: &PinholeCamera,
+    cam_j: &PinholeCamera,
+    u_r: &[Point2<f64>],
+    u_s: &[Point2<f64>],
+    x_r: Option<&[Point3<f64>]>,
+    options: &SampsonOptions,
+    d_errors: &[f64],
+) -> Result<GeometricCostGrad, GeometryError> {
+    let (nr, ns) = (u_r.len(), u_s.len());
+    if d_errors.len() != nr * ns {
+        return Err(GeometryError::LengthMismatch {
+            what: "upstream gradients d_errors (rows x columns)",
+            expected: nr * ns,
+            found: d_errors.len(),
+        });
+    }
+    if let Some(x) = x_r
+        && x.len() != nr
+    {
+        return Err(GeometryError::LengthMismatch {
+            what: "points x_r",
+            expected: nr,
+            found: x.len(),
+        });
+    }
+    // Expand to pairs; the pairwise VJP validates the values.
+    let pr: Vec<Point2<f64>> = u_r
+        .iter()
+        .flat_map(|p| std::iter::repeat_n(*p, ns))
+        .collect();
+    let ps: Vec<Point2<f64>> = (0..nr).flat_map(|_| u_s.iter().copied()).collect();
+    let px: Option<Vec<Point3<f64>>> =
+        x_r.map(|x| x.iter().flat_map(|p| std::iter::repeat_n(*p, ns)).collect());
+    let pairs = geometric_cost_vjp(
+        t_ij,
+        cam_i,
+        cam_j,
+        &pr,
+        &ps,
+        px.as_deref(),
+        options,
+        d_errors,
+    )?;
+    let mut out = GeometricCostGrad {
+        kind: pairs.kind,
+        pose: pairs.pose,
+        d_u_r: vec![Vector2::zeros(); nr],
+        d_u_s: vec![Vector2::zeros(); ns],
+        d_x_r: if x_r.is_some() {
+            vec![Vector3::zeros(); nr]
+        } else {
+            Vec::new()
+        },
+    };
+    for r in 0..nr {
+        for s in 0..ns {
+            let k = r * ns + s;
+            out.d_u_r[r] += pairs.d_u_r[k];
+            out.d_u_s[s] += pairs.d_u_s[k];
+            if !pairs.d_x_r.is_empty() {
+                out.d_x_r[r] += pairs.d_x_r[k];
+            }
+        }
+    }
+    Ok(out)
+}
