@@ -4,6 +4,8 @@
 //! - `step`: one warm-started projected power-iteration step (the trainer's use);
 //! - `step_vjp`: its vector-Jacobian product;
 //! - `solve`: spanning-tree cold start plus steps to convergence (at most 100);
+//! - `solve_spectral`: the sparse shift-invert spectral solver (sparse graphs, and dense
+//!   ones up to N = 256 where the factorization fills in);
 //! - `dense_eigen`: the baseline, faer's dense self-adjoint eigendecomposition of the same
 //!   `3N x 3N` rotation block matrix (assembly included), skipped at N = 1024 where one
 //!   decomposition of the 3072 x 3072 matrix takes seconds.
@@ -119,6 +121,20 @@ fn bench_sync(c: &mut Criterion) {
             group.bench_with_input(BenchmarkId::new("solve", n), &n, |b, _| {
                 b.iter(|| graph.solve(None, black_box(&opts)).unwrap())
             });
+            if !dense || n <= DENSE_EIGEN_MAX_N {
+                let spec = graph.solve_spectral(&opts).unwrap();
+                let spec_rot: Vec<So3> = spec.poses.iter().map(|p| p.rotation).collect();
+                eprintln!(
+                    "{name} N={n}: solve_spectral ran {} iterations, converged {}; \
+                     mean rotation error {:.3} deg",
+                    spec.iterations,
+                    spec.converged,
+                    mean_rotation_error(&spec_rot, &gt),
+                );
+                group.bench_with_input(BenchmarkId::new("solve_spectral", n), &n, |b, _| {
+                    b.iter(|| graph.solve_spectral(black_box(&opts)).unwrap())
+                });
+            }
             if n <= DENSE_EIGEN_MAX_N {
                 group.bench_with_input(BenchmarkId::new("dense_eigen", n), &n, |b, _| {
                     b.iter(|| {

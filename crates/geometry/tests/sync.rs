@@ -499,3 +499,95 @@ mod typed_errors {
         ));
     }
 }
+
+mod sparse_spectral {
+    use super::*;
+
+    #[test]
+    fn noiseless_sequence_is_recovered_exactly() {
+        let mut rng = ChaCha8Rng::seed_from_u64(30);
+        let n = 60;
+        let gt = trajectory(&mut rng, n);
+        let graph = ViewGraph::new(
+            n,
+            &exact_edges(&gt, &sequence_pairs(n, 2), &mut rng),
+            &SyncOptions::default(),
+        )
+        .unwrap();
+        let sol = graph.solve_spectral(&SyncOptions::default()).unwrap();
+        assert!(sol.converged, "{sol:?}");
+        assert!(max_pose_diff(&sol.poses, &gauge0(&gt)) < 1e-8);
+    }
+
+    #[test]
+    fn matches_the_dense_eigensolution_where_power_iteration_has_not_converged() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let n = 120;
+        let gt = trajectory(&mut rng, n);
+        let pairs = sequence_pairs(n, 2);
+        let edges: Vec<PairwisePose> = pairs
+            .iter()
+            .map(|&(i, j)| PairwisePose {
+                i,
+                j,
+                t_ij: noisy(&mut rng, &Se3::relative(&gt[i], &gt[j]), 0.03, 0.02),
+                confidence: rng.random_range(0.5..1.0),
+            })
+            .collect();
+        let opts = SyncOptions::default();
+        let graph = ViewGraph::new(n, &edges, &opts).unwrap();
+        let sol = graph.solve_spectral(&opts).unwrap();
+        assert!(sol.converged, "{sol:?}");
+        let dense = spectral_rotations(&graph).unwrap();
+        let dist = |poses: &[Se3]| {
+            poses
+                .iter()
+                .zip(&dense)
+                .map(|(p, d)| (p.rotation.matrix() - d.matrix()).norm())
+                .fold(0.0, f64::max)
+        };
+        let power = graph.solve(None, &opts).unwrap();
+        let (d_spec, d_pow) = (dist(&sol.poses), dist(&power.poses));
+        println!(
+            "N={n} chain: max distance to the eigensolution: sparse spectral {d_spec:.2e}, power (100 steps) {d_pow:.2e}"
+        );
+        assert!(d_spec < 1e-6, "{d_spec}");
+        assert!(!power.converged && d_pow > 1e-3, "{d_pow}");
+    }
+
+    #[test]
+    fn translations_are_the_least_squares_solution() {
+        // Exact rotations, noisy translations: the residual gradient at the answer vanishes.
+        let mut rng = ChaCha8Rng::seed_from_u64(32);
+        let n = 8;
+        let gt = trajectory(&mut rng, n);
+        let pairs = sequence_pairs(n, 3);
+        let edges: Vec<PairwisePose> = pairs
+            .iter()
+            .map(|&(i, j)| {
+                let mut t = Se3::relative(&gt[i], &gt[j]);
+                t.translation += Vector3::from_fn(|_, _| rng.random_range(-0.05..0.05));
+                PairwisePose {
+                    i,
+                    j,
+                    t_ij: t,
+                    confidence: rng.random_range(0.5..1.0),
+                }
+            })
+            .collect();
+        let graph = ViewGraph::new(n, &edges, &SyncOptions::default()).unwrap();
+        let sol = graph.solve_spectral(&SyncOptions::default()).unwrap();
+        // X_k = inv(T_wc_k); gradient of sum c |t_j - R_j R_i^T t_i - t_ij|^2 w.r.t. t_k.
+        let x: Vec<Se3> = sol.poses.iter().map(|p| p.inverse()).collect();
+        let mut grad = vec![Vector3::zeros(); n];
+        for p in &edges {
+            let rel = *x[p.j].rotation.matrix() * x[p.i].rotation.matrix().transpose();
+            let r = x[p.j].translation - rel * x[p.i].translation - p.t_ij.translation;
+            grad[p.j] += p.confidence * r;
+            grad[p.i] -= p.confidence * rel.transpose() * r;
+        }
+        for g in &grad[1..] {
+            assert!(g.norm() < 1e-10, "{g}");
+        }
+    }
+}

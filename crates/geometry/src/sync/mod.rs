@@ -42,7 +42,9 @@
 //! spanning-tree chaining ([`ViewGraph::spanning_tree_poses`]), exact for consistent
 //! input. Two views fall back to the pairwise pose, as in SyncMatch. The dense spectral
 //! solution with faer's self-adjoint eigendecomposition lives in [`reference`], as a
-//! check and a benchmark baseline.
+//! check and a benchmark baseline. On long sparse sequences the power iteration needs
+//! `O(N^2)` steps to converge; [`ViewGraph::solve_spectral`] ([`spectral`]) computes the
+//! same spectral solution with sparse Cholesky factorizations instead.
 //!
 //! # Gradients
 //!
@@ -56,6 +58,7 @@ mod graph;
 pub(crate) mod power;
 mod project;
 pub mod reference;
+pub mod spectral;
 pub mod vjp;
 
 pub use graph::ViewGraph;
