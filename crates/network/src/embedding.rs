@@ -12,7 +12,8 @@
 //! the sinusoidal encoding of Vaswani et al. applied to `rho_p / sigma_d` (as GeoTransformer
 //! applies it to pairwise distances). `rho_p` only involves distances inside one frame, so
 //! `r_p` is invariant to any rigid motion of the frame's points and anchors together. Pixels
-//! without a valid point get `r_p = 0`; invalid anchors are left out of the mean.
+//! without a valid point get `r_p = 0`; invalid anchors are left out of the mean; a frame
+//! without any valid anchor (an anchor track may miss some views) gets `r_p = 0` everywhere.
 
 use tch::{Kind, Tensor};
 
@@ -121,14 +122,21 @@ pub fn anchor_mean_distance(
     ensure_shape(anchors, "anchors", &[Some(n), None, Some(3)])?;
     let k = anchors.size()[1];
     ensure_shape(anchor_valid, "anchor_valid", &[Some(n), Some(k)])?;
-    let counts = anchor_valid.sum_dim_intlist([1].as_slice(), false, Kind::Float);
-    let empty = counts.le(0.5).nonzero();
+    let (rho, has_anchor) = mean_distance(points, anchors, anchor_valid);
+    let empty = has_anchor.logical_not().nonzero();
     if empty.size()[0] > 0 {
         return Err(NetworkError::InputValue {
             name: "anchor_valid",
             reason: format!("frame {} has no valid anchor", empty.int64_value(&[0, 0])),
         });
     }
+    Ok(rho)
+}
+
+/// `rho [N, P]` (0 in frames without a valid anchor) and which frames have one (`[N]`, bool).
+fn mean_distance(points: &Tensor, anchors: &Tensor, anchor_valid: &Tensor) -> (Tensor, Tensor) {
+    let counts = anchor_valid.sum_dim_intlist([1].as_slice(), false, Kind::Float);
+    let has_anchor = counts.gt(0.5);
     // |p - a|^2 = |p|^2 + |a|^2 - 2 p.a keeps memory at N*P*K instead of N*P*K*3.
     let pp = points
         .square()
@@ -140,7 +148,7 @@ pub fn anchor_mean_distance(
     let dist = (pp + aa.unsqueeze(1) - cross * 2.0).clamp_min(1e-12).sqrt();
     let weighted =
         (dist * anchor_valid.unsqueeze(1)).sum_dim_intlist([-1].as_slice(), false, Kind::Float);
-    Ok(weighted / counts.unsqueeze(1))
+    (weighted / counts.clamp_min(1.0).unsqueeze(1), has_anchor)
 }
 
 /// The sinusoidal encoding of `x` (any shape `S`) with `dim` channels: `[S.., dim]`, sine and
@@ -156,15 +164,18 @@ pub fn sinusoidal_encoding(x: &Tensor, dim: i64) -> Tensor {
     Tensor::stack(&[angles.sin(), angles.cos()], -1).reshape(shape)
 }
 
-/// `r_p` for flattened geometry: `[N, P, dim]`, zero where the point is invalid.
+/// `r_p` for flattened geometry: `[N, P, dim]`, zero where the point is invalid and in
+/// frames without any valid anchor (no anchor, no distance to encode).
 pub(crate) fn distance_embedding(
     geometry: &FlatGeometry,
     sigma_d: &Tensor,
     dim: i64,
 ) -> Result<Tensor> {
-    let rho = anchor_mean_distance(&geometry.points, &geometry.anchors, &geometry.anchor_valid)?;
+    let (rho, has_anchor) =
+        mean_distance(&geometry.points, &geometry.anchors, &geometry.anchor_valid);
     let encoding = sinusoidal_encoding(&(rho / sigma_d), dim);
-    Ok(encoding * geometry.point_valid.unsqueeze(-1))
+    let keep = &geometry.point_valid * has_anchor.to_kind(Kind::Float).unsqueeze(1);
+    Ok(encoding * keep.unsqueeze(-1))
 }
 
 #[cfg(test)]

@@ -157,3 +157,40 @@ fn invalid_pixels_may_hold_nan_points_but_valid_ones_may_not() {
         Err(NetworkError::InputValue { name: "points", .. })
     ));
 }
+
+#[test]
+fn frame_without_valid_anchors_gets_no_distance_embedding() {
+    let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 17).unwrap();
+    let images = common::images(2, 64);
+    let g = common::geometry(2, 64, 4);
+    let features = tch::no_grad(|| net.extract(&images, false))
+        .unwrap()
+        .features;
+    // Frame 1 has no valid anchor ...
+    let anchor_valid =
+        Tensor::from_slice(&[true, true, true, true, false, false, false, false]).view([2, 4]);
+    let no_anchor = anchorreg_network::AnchorGeometry {
+        anchor_valid: Some(&anchor_valid),
+        ..g.view()
+    };
+    let z = tch::no_grad(|| net.refine(&features, Some(&no_anchor))).unwrap();
+    // ... which is the same as frame 1 having no valid point.
+    let point_valid = Tensor::cat(
+        &[
+            g.point_valid.narrow(0, 0, 1),
+            g.point_valid.narrow(0, 1, 1).zeros_like(),
+        ],
+        0,
+    );
+    let anchor_valid_0 =
+        Tensor::from_slice(&[true, true, true, true, true, true, true, true]).view([2, 4]);
+    let no_points = anchorreg_network::AnchorGeometry {
+        point_valid: Some(&point_valid),
+        anchor_valid: Some(&anchor_valid_0),
+        ..g.view()
+    };
+    let z_ref = tch::no_grad(|| net.refine(&features, Some(&no_points))).unwrap();
+    let diff = common::max_abs_diff(&z.get(1), &z_ref.get(1));
+    assert!(diff < 1e-6, "{diff}");
+    assert_eq!(z.isfinite().all().int64_value(&[]), 1);
+}
