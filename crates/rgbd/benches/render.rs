@@ -3,6 +3,7 @@
 //! PNG encoding for the writer. Throughput is one element per frame, so criterion's
 //! `elem/s` reads as frames per second.
 
+use std::cell::OnceCell;
 use std::hint::black_box;
 use std::path::Path;
 
@@ -19,12 +20,15 @@ fn bench_render(c: &mut Criterion) {
             if !noisy {
                 settings = settings.without_noise();
             }
-            let seq =
-                SyntheticSequence::generate(3, 64, &settings, &SequenceConfig::default(), None)
-                    .unwrap();
             let name = format!("{size}x{size}/{}", if noisy { "noise" } else { "clean" });
+            // Generated on first use, so a filtered run only builds the scenes it needs.
+            let cell = OnceCell::new();
             let mut k = 0usize;
             group.bench_function(&name, |b| {
+                let seq = cell.get_or_init(|| {
+                    let config = SequenceConfig::for_image(size, size);
+                    SyntheticSequence::generate(3, 64, &settings, &config, None).unwrap()
+                });
                 b.iter(|| {
                     k = (k + 1) % seq.len();
                     let r = render_frame(
@@ -45,10 +49,13 @@ fn bench_render(c: &mut Criterion) {
     let mut group = c.benchmark_group("render_and_encode");
     group.throughput(Throughput::Elements(1));
     let settings = RenderSettings::square(256).unwrap();
-    let seq =
-        SyntheticSequence::generate(3, 64, &settings, &SequenceConfig::default(), None).unwrap();
+    let cell = OnceCell::new();
     let mut k = 0usize;
     group.bench_function("256x256/noise", |b| {
+        let seq = cell.get_or_init(|| {
+            let config = SequenceConfig::for_image(256, 256);
+            SyntheticSequence::generate(3, 64, &settings, &config, None).unwrap()
+        });
         b.iter(|| {
             k = (k + 1) % seq.len();
             let f = seq.frame(k).unwrap();
@@ -62,16 +69,19 @@ fn bench_render(c: &mut Criterion) {
 
     let mut group = c.benchmark_group("scene_generate");
     group.sample_size(10);
-    let mut seed = 0u64;
-    group.bench_function("texture512", |b| {
-        b.iter(|| {
-            seed += 1;
-            black_box(
-                SyntheticSequence::generate(seed, 64, &settings, &SequenceConfig::default(), None)
-                    .unwrap(),
-            )
-        })
-    });
+    for texture_size in [256usize, 512] {
+        let mut seed = 0u64;
+        let config = SequenceConfig {
+            texture_size,
+            ..SequenceConfig::default()
+        };
+        group.bench_function(format!("texture{texture_size}"), |b| {
+            b.iter(|| {
+                seed += 1;
+                black_box(SyntheticSequence::generate(seed, 64, &settings, &config, None).unwrap())
+            })
+        });
+    }
     group.finish();
 }
 

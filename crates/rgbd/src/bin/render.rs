@@ -87,7 +87,7 @@ fn main() -> Result<()> {
     if args.no_noise {
         settings = settings.without_noise();
     }
-    let config = SequenceConfig::default();
+    let config = SequenceConfig::for_image(args.size.0, args.size.1);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
 

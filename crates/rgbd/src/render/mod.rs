@@ -36,8 +36,6 @@ use std::sync::OnceLock;
 
 use anchorreg_geometry::{PinholeCamera, Se3};
 use nalgebra::{Matrix3, Vector3};
-use rand::Rng;
-use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -48,7 +46,7 @@ pub use texture::PhotoLibrary;
 pub use trajectory::{MotionStats, TrajectoryConfig, motion_statistics};
 
 use crate::{Clip, RgbdError, RgbdFrame};
-use noise::{row_rng, splitmix};
+use noise::{PixelRng, splitmix};
 use raycast::PreparedScene;
 
 /// Camera, sensor and range settings of a rendered sequence.
@@ -124,8 +122,7 @@ impl RenderSettings {
         }
         let lighting_ok = self.lighting_variation.is_finite() && self.lighting_variation >= 0.0;
         let vignetting_ok = self.vignetting.is_finite() && (0.0..1.0).contains(&self.vignetting);
-        if !(lighting_ok && vignetting_ok)
-        {
+        if !(lighting_ok && vignetting_ok) {
             return Err(RgbdError::InvalidArgument {
                 reason: format!(
                     "lighting_variation {} must be >= 0 and vignetting {} in [0, 1)",
@@ -140,8 +137,7 @@ impl RenderSettings {
             });
         }
         let focal_ok = c.fx.is_finite() && c.fy.is_finite() && c.fx > 0.0 && c.fy > 0.0;
-        if !(focal_ok && c.cx.is_finite() && c.cy.is_finite())
-        {
+        if !(focal_ok && c.cx.is_finite() && c.cy.is_finite()) {
             return Err(RgbdError::InvalidArgument {
                 reason: format!("bad intrinsics {c:?}"),
             });
@@ -238,7 +234,7 @@ pub fn render_frame(
     ];
     let inv_r2 = 1.0 / (cx * cx + cy * cy).max(1.0);
     let surface_seed = scene.seed as u32 ^ (scene.seed >> 32) as u32;
-    let color_seed = splitmix(frame_seed ^ 0xC010_0C01);
+    let rng = PixelRng::new(splitmix(frame_seed ^ 0xC010_0C01));
 
     let mut color = vec![0u8; 3 * w * h];
     let mut depth = vec![0.0f32; w * h];
@@ -249,7 +245,6 @@ pub fn render_frame(
         .zip(cosines.par_chunks_mut(w))
         .enumerate()
         .for_each(|(v, ((crow, drow), cosrow))| {
-            let mut rng = row_rng(color_seed, v);
             let mut candidates = Vec::with_capacity(scene.objects.len());
             prepared.row_candidates(v, &mut candidates);
             let dcy = (v as f32 - cy) / fy;
@@ -265,9 +260,13 @@ pub fn render_frame(
                 let tex = &scene.textures[material.texture];
                 let dn = d.norm();
                 let cos_inc = (hit.normal.dot(&d) / dn).abs();
-                let size = tex.size() as u32;
-                let ou = (texture::hash3(hit.surface as i32, 1, surface_seed) % size) as f32;
-                let ov = (texture::hash3(hit.surface as i32, 2, surface_seed) % size) as f32;
+                // A per-surface offset into the tile (multiply-shift instead of a modulo).
+                let size = tex.size() as u64;
+                let offset = |k: i32| {
+                    ((texture::hash3(hit.surface as i32, k, surface_seed) as u64 * size) >> 32)
+                        as f32
+                };
+                let (ou, ov) = (offset(1), offset(2));
                 let inv_texel = 1.0 / material.texel_size;
                 let footprint = hit.t * dn / (fx * cos_inc.max(0.25)) * inv_texel;
                 let albedo = tex.sample(
@@ -309,17 +308,20 @@ pub fn render_frame(
                     let mut value = tone(radiance[c] * gain[c] * vig);
                     if noise.color_sigma > 0.0 {
                         let sigma = (noise.color_sigma * noise.color_sigma + 0.02 * value).sqrt();
-                        value += sigma * rng.sample::<f32, _>(StandardNormal);
+                        value += sigma * rng.gaussian(v * w + u, c as u64);
                     }
-                    crow[3 * u + c] = value.round().clamp(0.0, 255.0) as u8;
+                    crow[3 * u + c] = (value + 0.5).clamp(0.0, 255.0) as u8;
                 }
                 let luminance = 0.2126 * albedo[0] + 0.7152 * albedo[1] + 0.0722 * albedo[2];
                 cosrow[u] = cos_inc;
-                drow[u] = if noise.dropout(cos_inc, luminance, material.specular, &mut rng) {
-                    0.0
-                } else {
-                    hit.t
-                };
+                let lost = noise.holes
+                    && noise.dropout(
+                        cos_inc,
+                        luminance,
+                        material.specular,
+                        rng.uniform(v * w + u, 3),
+                    );
+                drow[u] = if lost { 0.0 } else { hit.t };
             }
         });
     let depth = noise.apply_depth(
@@ -352,6 +354,17 @@ impl Default for SequenceConfig {
         Self {
             texture_size: SceneConfig::default().texture_size,
             trajectory: TrajectoryConfig::default(),
+        }
+    }
+}
+
+impl SequenceConfig {
+    /// Defaults with textures as fine as an image of `width x height` needs: 256-texel
+    /// tiles up to 320 pixels, 512 above (the tiles cover the same area either way).
+    pub fn for_image(width: u32, height: u32) -> Self {
+        Self {
+            texture_size: if width.max(height) <= 320 { 256 } else { 512 },
+            ..Self::default()
         }
     }
 }

@@ -17,9 +17,8 @@
 //!    converted back, `z_q = b f / d_q` (baseline 7.5 cm, native focal 580 px, 1/8 px);
 //! 6. the range limits (e.g. `0.4..6 m`).
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
+use std::sync::OnceLock;
+
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -108,18 +107,18 @@ impl SensorNoise {
 
     /// Whether a surface point loses its depth (pattern not seen): grazing incidence
     /// (`cos_incidence` below [`Self::grazing_cos`], more likely the more grazing), dark
-    /// albedo, or a glossy surface seen near its mirror direction or at random.
+    /// albedo, or a glossy surface seen near its mirror direction or at random. `u` is a
+    /// uniform draw in `[0, 1)`.
     pub fn dropout(
         &self,
         cos_incidence: f32,
         albedo_luminance: f32,
         specular: f32,
-        rng: &mut ChaCha8Rng,
+        u: f32,
     ) -> bool {
         if !self.holes {
             return false;
         }
-        let u: f32 = rng.random();
         if cos_incidence < self.grazing_cos {
             let p = 1.0 - cos_incidence / self.grazing_cos.max(1e-6);
             if u < 0.3 + 0.7 * p {
@@ -160,14 +159,14 @@ impl SensorNoise {
     /// Depth after rounding the disparity `b f / z` to `1 / subpixel` pixel.
     pub fn quantize(&self, z: f32) -> f32 {
         let bf = self.baseline * self.native_focal;
-        let d = (bf / z * self.subpixel).round().max(1.0) / self.subpixel;
+        let d = round_fast(bf / z * self.subpixel).max(1.0) / self.subpixel;
         bf / d
     }
 
     /// Applies edge holes, lateral and axial noise and quantization to `depth` (already
     /// cleared where [`Self::dropout`] fired), then the range limits `[min, max]`.
     /// `cos_incidence` is per pixel; `fx` is the rendered focal length. Deterministic in
-    /// `seed` (one generator per row, whatever the thread count).
+    /// `seed` (counter-based draws per pixel, whatever the thread count).
     pub fn apply_depth(
         &self,
         depth: &[f32],
@@ -188,10 +187,11 @@ impl SensorNoise {
         // Holes at edges first, so lateral noise reads the holed map.
         let holed: Vec<f32> = if self.holes {
             let mut h = vec![0.0f32; depth.len()];
+            let rng = PixelRng::new(seed ^ 0x00ED_6E00);
             h.par_chunks_mut(width).enumerate().for_each(|(v, row)| {
-                let mut rng = row_rng(seed ^ 0x00ED_6E00, v);
                 for (u, o) in row.iter_mut().enumerate() {
-                    *o = edge_hole(depth, width, height, u, v, &mut rng);
+                    let bits = rng.bits(v * width + u, 0);
+                    *o = edge_hole(depth, width, height, u, v, bits);
                 }
             });
             h
@@ -200,8 +200,9 @@ impl SensorNoise {
         };
         // The lateral spread is an angle: native pixels scale by the focal-length ratio.
         let lateral_scale = fx / self.native_focal;
+        let rng = PixelRng::new(seed);
+        let terms = angle_terms();
         out.par_chunks_mut(width).enumerate().for_each(|(v, row)| {
-            let mut rng = row_rng(seed, v);
             for (u, o) in row.iter_mut().enumerate() {
                 let i = v * width + u;
                 let mut z = holed[i];
@@ -210,10 +211,11 @@ impl SensorNoise {
                     continue;
                 }
                 if self.depth_noise {
-                    let theta = cos_incidence[i].clamp(0.0, 1.0).acos();
-                    let sl = Self::lateral_sigma_native(theta) * lateral_scale;
-                    let du = (sl * rng.sample::<f32, _>(StandardNormal)).round() as i64;
-                    let dv = (sl * rng.sample::<f32, _>(StandardNormal)).round() as i64;
+                    let t = (cos_incidence[i].clamp(0.0, 1.0) * ANGLE_STEPS as f32) as usize;
+                    let (lateral, angular) = terms[t];
+                    let sl = lateral * lateral_scale;
+                    let du = round_fast(sl * rng.gaussian(i, 0)) as i64;
+                    let dv = round_fast(sl * rng.gaussian(i, 1)) as i64;
                     let (su, sv) = (u as i64 + du, v as i64 + dv);
                     if su < 0 || sv < 0 || su >= width as i64 || sv >= height as i64 {
                         *o = 0.0;
@@ -224,8 +226,9 @@ impl SensorNoise {
                         *o = 0.0;
                         continue;
                     }
-                    let sigma = Self::axial_sigma(z, theta);
-                    z += sigma * rng.sample::<f32, _>(StandardNormal);
+                    let sigma =
+                        0.0012 + 0.0019 * (z - 0.4) * (z - 0.4) + 0.0001 / z.sqrt() * angular;
+                    z += sigma * rng.gaussian(i, 2);
                     z = self.quantize(z.max(1e-3));
                 }
                 *o = if z >= range.0 && z <= range.1 { z } else { 0.0 };
@@ -238,14 +241,7 @@ impl SensorNoise {
 /// The depth at `(u, v)` or `0` where it falls into a hole at a depth edge: the
 /// background side of a jump always (the projector's shadow, one to three pixels wide
 /// to the left), the foreground side with probability 1/4 (mixed pixels).
-fn edge_hole(
-    depth: &[f32],
-    width: usize,
-    height: usize,
-    u: usize,
-    v: usize,
-    rng: &mut ChaCha8Rng,
-) -> f32 {
+fn edge_hole(depth: &[f32], width: usize, height: usize, u: usize, v: usize, bits: u64) -> f32 {
     let z = depth[v * width + u];
     if z <= 0.0 {
         return 0.0;
@@ -259,7 +255,7 @@ fn edge_hole(
             Some(depth[y as usize * width + x as usize])
         }
     };
-    let shadow_width = 1 + (rng.random::<u32>() % 3) as i64;
+    let shadow_width = 1 + (bits % 3) as i64;
     let mut foreground_edge = false;
     for (du, dv) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
         if let Some(zn) = at(du, dv) {
@@ -279,15 +275,81 @@ fn edge_hole(
             return 0.0;
         }
     }
-    if foreground_edge && rng.random::<f32>() < 0.25 {
+    if foreground_edge && (bits >> 32).is_multiple_of(4) {
         return 0.0;
     }
     z
 }
 
-/// The generator of row `v` of a frame with `seed`.
-pub(crate) fn row_rng(seed: u64, v: usize) -> ChaCha8Rng {
-    ChaCha8Rng::seed_from_u64(splitmix(seed ^ splitmix(v as u64 + 1)))
+/// Round to nearest (ties to even) for `|x| < 2^22` by the float-magic trick: adding
+/// and subtracting 1.5 * 2^23 drops the fraction in the hardware's rounding mode,
+/// without a libm call.
+#[inline]
+pub(crate) fn round_fast(x: f32) -> f32 {
+    const MAGIC: f32 = 12_582_912.0;
+    (x + MAGIC) - MAGIC
+}
+
+/// Resolution of the incidence-angle table.
+const ANGLE_STEPS: usize = 1024;
+
+/// `(sigma_L(theta), theta^2 / (pi/2 - theta)^2)` tabulated over `cos theta` in
+/// `[0, 1]`, so the per-pixel path needs no `acos`.
+fn angle_terms() -> &'static [(f32, f32); ANGLE_STEPS + 1] {
+    static TABLE: OnceLock<[(f32, f32); ANGLE_STEPS + 1]> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        let mut t = [(0.0f32, 0.0f32); ANGLE_STEPS + 1];
+        for (i, e) in t.iter_mut().enumerate() {
+            let theta = (i as f32 / ANGLE_STEPS as f32).acos().min(1.5);
+            let r = std::f32::consts::FRAC_PI_2 - theta;
+            *e = (
+                SensorNoise::lateral_sigma_native(theta),
+                theta * theta / (r * r),
+            );
+        }
+        t
+    })
+}
+
+/// Counter-based random numbers: draw `k` of pixel `i` is a pure function of
+/// `(seed, i, k)`, so parallel loops give the same numbers in any order.
+#[derive(Debug, Clone, Copy)]
+pub struct PixelRng {
+    seed: u64,
+}
+
+impl PixelRng {
+    /// A stream for `seed`.
+    pub fn new(seed: u64) -> Self {
+        Self {
+            seed: splitmix(seed),
+        }
+    }
+
+    /// 64 random bits for draw `k` of pixel `i`.
+    #[inline]
+    pub fn bits(&self, i: usize, k: u64) -> u64 {
+        splitmix(
+            self.seed
+                ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                ^ k.wrapping_mul(0xD1B5_4A32_D192_ED03),
+        )
+    }
+
+    /// A uniform draw in `[0, 1)`.
+    #[inline]
+    pub fn uniform(&self, i: usize, k: u64) -> f32 {
+        (self.bits(i, k) >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    /// An approximately standard normal draw: the sum of four 16-bit uniforms
+    /// (Irwin-Hall), centred and scaled to unit variance (tails end at +-3.46).
+    #[inline]
+    pub fn gaussian(&self, i: usize, k: u64) -> f32 {
+        let h = self.bits(i, k);
+        let sum = (h & 0xFFFF) + ((h >> 16) & 0xFFFF) + ((h >> 32) & 0xFFFF) + (h >> 48);
+        (sum as f32 / 65536.0 - 2.0) * 1.732_050_8
+    }
 }
 
 /// SplitMix64: a cheap bijective mixer, used to derive independent seeds.
@@ -302,6 +364,36 @@ pub fn splitmix(x: u64) -> u64 {
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+
+    #[test]
+    fn fast_rounding() {
+        for &(x, r) in &[
+            (0.4f32, 0.0f32),
+            (0.6, 1.0),
+            (-0.6, -1.0),
+            (2.5, 2.0),
+            (869.7, 870.0),
+        ] {
+            assert_eq!(round_fast(x), r, "{x}");
+        }
+    }
+
+    #[test]
+    fn pixel_rng_moments() {
+        let rng = PixelRng::new(7);
+        let n = 20000;
+        let g: Vec<f32> = (0..n).map(|i| rng.gaussian(i, 3)).collect();
+        let mean = g.iter().sum::<f32>() / n as f32;
+        let var = g.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / n as f32;
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "mean {mean} var {var}"
+        );
+        let u: Vec<f32> = (0..n).map(|i| rng.uniform(i, 0)).collect();
+        assert!(u.iter().all(|x| (0.0..1.0).contains(x)));
+        assert_ne!(rng.bits(5, 0), rng.bits(5, 1));
+        assert_eq!(rng.bits(5, 1), PixelRng::new(7).bits(5, 1));
+    }
 
     #[test]
     fn axial_sigma_matches_nguyen() {
@@ -393,17 +485,18 @@ mod tests {
     #[test]
     fn dropout_rules() {
         let n = SensorNoise::kinect();
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let count = |f: &mut dyn FnMut(&mut ChaCha8Rng) -> bool, rng: &mut ChaCha8Rng| {
-            (0..1000).filter(|_| f(rng)).count()
+        let rng = PixelRng::new(0);
+        let count = |f: &mut dyn FnMut(f32) -> bool, rng: &mut PixelRng| {
+            (0..1000).filter(|&i| f(rng.uniform(i, 0))).count()
         };
-        assert_eq!(count(&mut |r| n.dropout(0.9, 0.3, 0.0, r), &mut rng), 0);
-        assert!(count(&mut |r| n.dropout(0.9, 0.005, 0.0, r), &mut rng) > 800);
-        assert!(count(&mut |r| n.dropout(0.05, 0.3, 0.0, r), &mut rng) > 800);
-        assert_eq!(count(&mut |r| n.dropout(0.99, 0.3, 1.0, r), &mut rng), 1000);
+        let mut rng = rng;
+        assert_eq!(count(&mut |u| n.dropout(0.9, 0.3, 0.0, u), &mut rng), 0);
+        assert!(count(&mut |u| n.dropout(0.9, 0.005, 0.0, u), &mut rng) > 800);
+        assert!(count(&mut |u| n.dropout(0.05, 0.3, 0.0, u), &mut rng) > 800);
+        assert_eq!(count(&mut |u| n.dropout(0.99, 0.3, 1.0, u), &mut rng), 1000);
         assert_eq!(
             count(
-                &mut |r| SensorNoise::none().dropout(0.0, 0.0, 1.0, r),
+                &mut |u| SensorNoise::none().dropout(0.0, 0.0, 1.0, u),
                 &mut rng
             ),
             0

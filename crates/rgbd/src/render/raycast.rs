@@ -401,15 +401,26 @@ fn screen_rect(
             v
         }
     };
+    const NEAR: f32 = 1e-3;
     let cam: Vec<Vector3<f32>> = corners.iter().map(|p| r_cw * (p - origin)).collect();
-    if cam.iter().all(|p| p.z <= 1e-3) {
+    if cam.iter().all(|p| p.z <= NEAR) {
         return [0, -1, 0, -1];
     }
-    if cam.iter().any(|p| p.z <= 1e-3) {
-        return full;
+    // Clip at the near plane: the corners in front plus the near-plane crossings of
+    // every corner pair (edges and interior segments of the convex box) bound the
+    // visible part.
+    let mut points: Vec<Vector3<f32>> = cam.iter().copied().filter(|p| p.z > NEAR).collect();
+    for (i, a) in cam.iter().enumerate() {
+        for b in &cam[i + 1..] {
+            if (a.z > NEAR) != (b.z > NEAR) {
+                let s = (NEAR - a.z) / (b.z - a.z);
+                points.push(a + (b - a) * s);
+            }
+        }
     }
     let (mut u0, mut u1, mut v0, mut v1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
-    for p in &cam {
+    for p in &points {
+        let p = Vector3::new(p.x, p.y, p.z.max(NEAR));
         let u = fx * p.x / p.z + cx;
         let v = fy * p.y / p.z + cy;
         u0 = u0.min(u);
@@ -541,7 +552,7 @@ mod tests {
         let p = PreparedScene::new(
             &s,
             Vector3::new(1.0, 4.0, 2.0),
-            &looking_along_x(),
+            &Matrix3::from_columns(&[Vector3::x(), -Vector3::y(), -Vector3::z()]),
             [100.0, 100.0, 32.0, 32.0],
             64,
             64,
@@ -553,7 +564,7 @@ mod tests {
         let p = PreparedScene::new(
             &s,
             Vector3::new(1.0, 3.0, 0.5),
-            &looking_along_x(),
+            &Matrix3::from_columns(&[Vector3::x(), -Vector3::z(), Vector3::y()]),
             [100.0, 100.0, 32.0, 32.0],
             64,
             64,
@@ -561,6 +572,78 @@ mod tests {
         let h = p.cast(&Vector3::new(0.0, 1.0, 0.0), 32, &all).unwrap();
         assert_relative_eq!(h.t, 0.75, epsilon = 1e-6);
         assert_relative_eq!(h.normal, Vector3::new(0.0, -1.0, 0.0), epsilon = 1e-6);
+    }
+
+    #[test]
+    fn culling_never_drops_a_visible_primitive() {
+        use rand::{Rng, SeedableRng};
+        let mut s = empty_scene();
+        s.objects = vec![
+            Object {
+                shape: Shape::Cuboid {
+                    center: Vector3::new(2.0, 2.5, 1.0),
+                    half: Vector3::new(0.8, 0.3, 1.0),
+                    yaw: 0.4,
+                },
+                material: 0,
+            },
+            Object {
+                shape: Shape::Cylinder {
+                    center: Vector3::new(1.0, 1.0, 0.5),
+                    radius: 0.3,
+                    half_height: 0.5,
+                },
+                material: 0,
+            },
+            Object {
+                shape: Shape::Sphere {
+                    center: Vector3::new(3.0, 4.0, 1.0),
+                    radius: 0.4,
+                },
+                material: 0,
+            },
+        ];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let k = [20.0, 20.0, 15.5, 15.5];
+        let mut hits = 0;
+        for _ in 0..40 {
+            // Cameras close to the objects, so that boxes straddle the camera plane.
+            let o = Vector3::new(
+                rng.random_range(0.2..3.8f32),
+                rng.random_range(0.2..4.8f32),
+                rng.random_range(0.2..2.8f32),
+            );
+            let yaw: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+            let pitch: f32 = rng.random_range(-1.0..1.0);
+            let f = Vector3::new(
+                yaw.cos() * pitch.cos(),
+                yaw.sin() * pitch.cos(),
+                pitch.sin(),
+            );
+            let right = f.cross(&Vector3::z()).normalize();
+            let down = f.cross(&right);
+            let r = Matrix3::from_columns(&[right, down, f]);
+            let p = PreparedScene::new(&s, o, &r, k, 32, 32);
+            let mut cand = Vec::new();
+            for v in 0..32 {
+                p.row_candidates(v, &mut cand);
+                for u in 0..32 {
+                    let dc = Vector3::new((u as f32 - k[2]) / k[0], (v as f32 - k[3]) / k[1], 1.0);
+                    let d = r * dc;
+                    let Some(room) = p.room_hit(&d) else { continue };
+                    let mut brute = room.t;
+                    for obj in &p.objects {
+                        if let Some(h) = intersect(&obj.prim, &d, brute) {
+                            brute = h.t;
+                        }
+                    }
+                    let culled = p.cast(&d, u, &cand).unwrap();
+                    assert_eq!(culled.t, brute, "camera {o:?} pixel ({u}, {v})");
+                    hits += usize::from(brute < room.t);
+                }
+            }
+        }
+        assert!(hits > 1000, "objects too rarely visible ({hits} pixels)");
     }
 
     #[test]

@@ -204,10 +204,12 @@ impl Builder<'_> {
         Ok(self.textures.len() - 1)
     }
 
+    /// A material; `texel_size` is given for 512-texel tiles and scaled to the configured
+    /// tile size, so a pattern covers the same area at any texture resolution.
     fn material(&mut self, texture: usize, texel_size: f32, specular: f32) -> usize {
         self.materials.push(Material {
             texture,
-            texel_size,
+            texel_size: texel_size * 512.0 / self.config.texture_size as f32,
             specular,
         });
         self.materials.len() - 1
@@ -455,7 +457,8 @@ impl Scene {
                 ),
             };
             let tex = b.texture(&[P::Collage, P::Mosaic, P::Stripes], false)?;
-            let texel = w.max(h) / config.texture_size as f32;
+            // One tile spans the picture (sizes are given for 512-texel tiles).
+            let texel = w.max(h) / 512.0;
             let spec = if b.rng.random::<f32>() < 0.3 {
                 0.6
             } else {

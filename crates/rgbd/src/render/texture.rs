@@ -90,8 +90,9 @@ impl Texture {
     /// a pixel footprint of `footprint` finest-level texels.
     #[inline]
     pub fn sample(&self, x: f32, y: f32, footprint: f32) -> Rgb {
-        let level = if footprint > 1.0 {
-            (footprint.log2() as usize).min(self.levels.len() - 1)
+        // floor(log2(footprint)) straight from the float's exponent bits.
+        let level = if footprint >= 2.0 && footprint.is_finite() {
+            (((footprint.to_bits() >> 23) & 0xFF) as usize - 127).min(self.levels.len() - 1)
         } else {
             0
         };
@@ -117,16 +118,25 @@ impl TextureLevel {
     #[inline]
     fn mirror(&self, i: i64) -> usize {
         let n = self.size as i64;
-        let m = i.rem_euclid(2 * n);
+        // Power-of-two periods (the usual case) wrap with a mask, not a division.
+        let m = if (2 * n) & (2 * n - 1) == 0 {
+            i & (2 * n - 1)
+        } else {
+            i.rem_euclid(2 * n)
+        };
         (if m < n { m } else { 2 * n - 1 - m }) as usize
     }
 
     #[inline]
     fn bilinear(&self, x: f32, y: f32) -> Rgb {
-        let (fx, fy) = (x.floor(), y.floor());
-        let (ax, ay) = (x - fx, y - fy);
-        // Wrap once in i64 so huge coordinates on far walls cannot overflow.
-        let (ix, iy) = (fx as i64, fy as i64);
+        // Floor by truncation and correction (cheaper than a libm call); huge
+        // coordinates saturate in i64 and still wrap to valid texels.
+        let floor = |t: f32| {
+            let i = t as i64;
+            if (i as f32) > t { i - 1 } else { i }
+        };
+        let (ix, iy) = (floor(x), floor(y));
+        let (ax, ay) = (x - ix as f32, y - iy as f32);
         let (x0, x1) = (self.mirror(ix), self.mirror(ix + 1));
         let (y0, y1) = (self.mirror(iy), self.mirror(iy + 1));
         let row0 = y0 * self.size;
@@ -227,9 +237,29 @@ pub fn gradient_noise(x: f32, y: f32, seed: u32) -> f32 {
     let (fx, fy) = (x.floor(), y.floor());
     let (ix, iy) = (fx as i32, fy as i32);
     let (rx, ry) = (x - fx, y - fy);
+    // Sixteen gradient directions on the unit circle (a table instead of sin/cos).
+    const H: f32 = std::f32::consts::FRAC_1_SQRT_2;
+    const GRADIENTS: [(f32, f32); 16] = [
+        (1.0, 0.0),
+        (0.92388, 0.382683),
+        (H, H),
+        (0.382683, 0.92388),
+        (0.0, 1.0),
+        (-0.382683, 0.92388),
+        (-H, H),
+        (-0.92388, 0.382683),
+        (-1.0, 0.0),
+        (-0.92388, -0.382683),
+        (-H, -H),
+        (-0.382683, -0.92388),
+        (0.0, -1.0),
+        (0.382683, -0.92388),
+        (H, -H),
+        (0.92388, -0.382683),
+    ];
     let grad = |gx: i32, gy: i32, dx: f32, dy: f32| {
-        let angle = hash_unit(gx, gy, seed) * std::f32::consts::TAU;
-        angle.cos() * dx + angle.sin() * dy
+        let (c, s) = GRADIENTS[(hash3(gx, gy, seed) >> 28) as usize];
+        c * dx + s * dy
     };
     let a = grad(ix, iy, rx, ry);
     let b = grad(ix + 1, iy, rx - 1.0, ry);
@@ -272,7 +302,7 @@ pub fn srgb_to_linear(c: f32) -> f32 {
 /// A random colour in linear RGB from a hue-saturation-value draw.
 fn random_color(rng: &mut ChaCha8Rng, value_range: (f32, f32)) -> Rgb {
     let h = rng.random::<f32>() * 6.0;
-    let s = rng.random_range(0.15..0.9f32);
+    let s = rng.random_range(0.05..0.75f32);
     let v = rng.random_range(value_range.0..value_range.1);
     hsv_to_linear(h, s, v)
 }
@@ -331,6 +361,8 @@ struct PatternParams {
     /// Second parameter (brick aspect, marble vein frequency, ring frequency).
     aux: f32,
     blobs: Vec<(Blob, Rgb)>,
+    /// Dark and light wood colours.
+    wood: [Rgb; 2],
     /// Amplitude of the fine multiplicative grain added to every pattern.
     grain: f32,
 }
@@ -390,6 +422,18 @@ impl PatternParams {
             angle: rng.random::<f32>() * std::f32::consts::PI,
             aux,
             blobs,
+            wood: [
+                hsv_to_linear(
+                    rng.random_range(0.35..0.5),
+                    0.7,
+                    rng.random_range(0.25..0.4),
+                ),
+                hsv_to_linear(
+                    rng.random_range(0.45..0.7),
+                    0.55,
+                    rng.random_range(0.6..0.85),
+                ),
+            ],
             grain: rng.random_range(0.08..0.3),
         }
     }
@@ -413,7 +457,7 @@ impl PatternParams {
             PatternKind::Marble => {
                 let t = turbulence(x / p, y / p, 5, seed);
                 let v = (x / p * self.aux * 0.5 + y / p * 0.3 + 6.0 * t).sin() * 0.5 + 0.5;
-                mix(self.palette[0], self.palette[1], v.powf(3.0))
+                mix(self.palette[0], self.palette[1], v * v * v)
             }
             PatternKind::Checker => {
                 let (cx, cy) = ((x / p).floor() as i32, (y / p).floor() as i32);
@@ -443,10 +487,8 @@ impl PatternParams {
                 let distort = 1.5 * fbm(along / (2.0 * p), across / (0.3 * p), 4, seed);
                 let rings = ((across / p + distort) * self.aux).rem_euclid(1.0);
                 let grain = value_noise(along / 30.0, across / 1.5, seed ^ 99);
-                let t = (rings.powf(0.5) * 0.8 + 0.2 * grain).clamp(0.0, 1.0);
-                let light = hsv_to_linear(0.5 + 0.2 * hash_unit(1, 2, seed), 0.55, 0.75);
-                let dark = hsv_to_linear(0.4 + 0.1 * hash_unit(3, 4, seed), 0.7, 0.35);
-                mix(dark, light, t)
+                let t = (rings.sqrt() * 0.8 + 0.2 * grain).clamp(0.0, 1.0);
+                mix(self.wood[0], self.wood[1], t)
             }
             PatternKind::Bricks => {
                 let h = p;
