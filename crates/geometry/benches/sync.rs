@@ -125,10 +125,11 @@ fn bench_sync(c: &mut Criterion) {
                 let spec = graph.solve_spectral(&opts).unwrap();
                 let spec_rot: Vec<So3> = spec.poses.iter().map(|p| p.rotation).collect();
                 eprintln!(
-                    "{name} N={n}: solve_spectral ran {} iterations, converged {}; \
-                     mean rotation error {:.3} deg",
+                    "{name} N={n}: solve_spectral ran {} iterations, converged {}, \
+                     last change {:.2e}; mean rotation error {:.3} deg",
                     spec.iterations,
                     spec.converged,
+                    spec.last_change,
                     mean_rotation_error(&spec_rot, &gt),
                 );
                 group.bench_with_input(BenchmarkId::new("solve_spectral", n), &n, |b, _| {

@@ -7,11 +7,14 @@
 //! with the symmetric rotation block matrix `S` of [`super::reference`] (eigenvalues in
 //! `[-1, 1]`) and a small shift `mu`, `B = (1 + mu) I - S` is symmetric positive definite
 //! and its inverse maps the top-3 eigenvectors of `S` to its dominant ones with ratio
-//! `(1 + mu - lambda_3) / (1 + mu - lambda_4)` per iteration. Each iteration is one sparse
-//! triangular solve pair with three right-hand sides and a Gram-Schmidt
-//! orthonormalization; for a band-like sequence graph the factorization costs
-//! `O(N b^2)` with `b` the bandwidth. The rotation blocks are read out as in the dense
-//! reference (`V = D^{-1/2} U`, determinant-sign fix, projection onto SO(3), view-0 gauge).
+//! `(1 + mu - lambda_3) / (1 + mu - lambda_{p+1})` per iteration for a block of `p`
+//! vectors. On long noisy chains `lambda_4` sits close to `lambda_3`, so the iteration
+//! carries `p = 24` vectors and extracts the top three by Rayleigh-Ritz (the eigenvectors
+//! of the small `U^T S U`). Each iteration is one sparse triangular solve pair with `p`
+//! right-hand sides, a product with the sparse `S` and a Gram-Schmidt
+//! orthonormalization; for a band-like sequence graph the factorization costs `O(N b^2)`
+//! with `b` the bandwidth. The rotation blocks are read out as in the dense reference
+//! (`V = D^{-1/2} U`, determinant-sign fix, projection onto SO(3), view-0 gauge).
 //!
 //! Translations then minimise `sum_e c_e |t_j - R_j R_i^T t_i - t_ij|^2` with `t_0 = 0`
 //! (`X_k = (R_k, t_k)` maps view 0 into view `k`). With `s_k = R_k^T t_k` this is
@@ -34,7 +37,10 @@ use super::{SyncOptions, SyncSolution};
 use crate::{GeometryError, Se3, So3};
 
 /// The shift `mu` of `B = (1 + mu) I - S`.
-const SHIFT: f64 = 1e-8;
+const SHIFT: f64 = 1e-6;
+
+/// Most vectors the subspace iteration carries (fewer when `3N` is smaller).
+const BLOCK: usize = 24;
 
 impl ViewGraph {
     /// Sparse spectral synchronization (module docs of `sync::spectral`): camera-to-world
@@ -106,16 +112,22 @@ impl ViewGraph {
                 what: "sparse Cholesky factorization of the shifted rotation block matrix",
             })?;
 
-        // Start from the spanning-tree chaining: U_k = sqrt(d_k) R_k.
+        // Start from the spanning-tree chaining, U_k = sqrt(d_k) R_k, plus fixed
+        // pseudo-random columns for the rest of the block.
+        let p = BLOCK.min(3 * n);
         let start = self.spanning_tree_poses();
-        let mut u = Mat::<f64>::from_fn(3 * n, 3, |row, col| {
+        let mut u = Mat::<f64>::from_fn(3 * n, p, |row, col| {
             let k = row / 3;
-            // X_k rotation = R_wc_k^T (R_wc_0 = I).
-            let r = start[k].rotation.matrix();
-            self.degree[k].sqrt() * r[(col, row % 3)]
+            if col < 3 {
+                // X_k rotation = R_wc_k^T (R_wc_0 = I).
+                let r = start[k].rotation.matrix();
+                self.degree[k].sqrt() * r[(col, row % 3)]
+            } else {
+                pseudo_random(row, col)
+            }
         });
         orthonormalize(&mut u);
-        let mut rotations = self.read_rotations(&u);
+        let mut rotations = self.read_rotations(&self.ritz_top3(&u)?);
         let mut iterations = 0;
         let mut last_change = f64::INFINITY;
         while iterations < options.max_iterations {
@@ -126,7 +138,7 @@ impl ViewGraph {
                 });
             }
             orthonormalize(&mut u);
-            let next = self.read_rotations(&u);
+            let next = self.read_rotations(&self.ritz_top3(&u)?);
             last_change = rotations
                 .iter()
                 .zip(&next)
@@ -139,6 +151,50 @@ impl ViewGraph {
             }
         }
         Ok((rotations, iterations, last_change))
+    }
+
+    /// `S U` for the symmetric rotation block matrix `S`, without forming it.
+    fn apply_s(&self, u: &Mat<f64>) -> Mat<f64> {
+        let n = self.n_views;
+        let scale = 1.0 + self.self_weight;
+        let diag = self.diagonal_weight();
+        let mut out = Mat::<f64>::zeros(3 * n, u.ncols());
+        for c in 0..u.ncols() {
+            for j in 0..n {
+                let mut acc =
+                    diag * Vector3::new(u[(3 * j, c)], u[(3 * j + 1, c)], u[(3 * j + 2, c)]);
+                for blk in &self.rows[j] {
+                    let i = blk.from;
+                    let w = self.edges[blk.edge].confidence
+                        / (scale * (self.degree[j] * self.degree[i]).sqrt());
+                    let ui = Vector3::new(u[(3 * i, c)], u[(3 * i + 1, c)], u[(3 * i + 2, c)]);
+                    acc += w * (blk.rotation * ui);
+                }
+                for a in 0..3 {
+                    out[(3 * j + a, c)] = acc[a];
+                }
+            }
+        }
+        out
+    }
+
+    /// Rayleigh-Ritz: the three Ritz vectors of `S` with the largest Ritz values in the
+    /// span of the orthonormal `u`.
+    fn ritz_top3(&self, u: &Mat<f64>) -> Result<Mat<f64>, GeometryError> {
+        let p = u.ncols();
+        let su = self.apply_s(u);
+        let t = u.transpose() * &su;
+        // Symmetrize against rounding before the small eigendecomposition.
+        let t = Mat::<f64>::from_fn(p, p, |a, b| 0.5 * (t[(a, b)] + t[(b, a)]));
+        let eig =
+            t.self_adjoint_eigen(Side::Lower)
+                .map_err(|_| GeometryError::DecompositionFailed {
+                    what: "Rayleigh-Ritz eigendecomposition",
+                })?;
+        // Nondecreasing eigenvalues: the top three are the last columns.
+        let y = eig.U();
+        let top = Mat::<f64>::from_fn(p, 3, |a, b| y[(a, p - 3 + b)]);
+        Ok(u * &top)
     }
 
     /// `R_k = Proj(V_k) Proj(V_0)^T` from the orthonormal basis `u` (`V = D^{-1/2} U`).
@@ -211,11 +267,24 @@ impl ViewGraph {
     }
 }
 
-/// Orthonormalizes the three columns of `u` in place (modified Gram-Schmidt, twice).
+/// A fixed, well-spread pseudo-random value in `[-1, 1)` for entry `(row, col)`
+/// (SplitMix64 of the position), so the solver is deterministic.
+fn pseudo_random(row: usize, col: usize) -> f64 {
+    let mut z = (row as u64)
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add((col as u64).wrapping_mul(0xD1B5_4A32_D192_ED03))
+        .wrapping_add(0x94D0_49BB_1331_11EB);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+}
+
+/// Orthonormalizes the columns of `u` in place (modified Gram-Schmidt, twice).
 fn orthonormalize(u: &mut Mat<f64>) {
     let rows = u.nrows();
     for _ in 0..2 {
-        for c in 0..3 {
+        for c in 0..u.ncols() {
             for p in 0..c {
                 let dot: f64 = (0..rows).map(|r| u[(r, c)] * u[(r, p)]).sum();
                 for r in 0..rows {
