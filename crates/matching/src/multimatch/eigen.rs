@@ -9,9 +9,11 @@
 //!
 //! until the top `d` Ritz values `Theta` change by less than `tol * max(1, |theta|)`.
 //! The sparse product runs in parallel over rows; the `p x p` eigenproblem and the
-//! thin QR are dense (faer). Small problems go straight to a dense eigendecomposition.
+//! orthonormalization (Cholesky QR) are dense (faer). Small problems go straight to a dense eigendecomposition.
 
-use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
+use faer::{Mat, MatRef, Par, Side};
+
+use super::dense::{gram, mul_small};
 
 use super::sparse::SparseBlock;
 use crate::MatchingError;
@@ -43,16 +45,12 @@ pub(crate) fn top_eigenpairs(
     if n <= DENSE_LIMIT || 2 * p >= n {
         return dense_top(w, d);
     }
-    let par = Par::rayon(0);
     let mut x = random_orthonormal(n, p, seed)?;
     let mut z = vec![0.0; n * p];
     let mut prev: Option<Vec<f64>> = None;
     for it in 0..max_iters.max(1) {
         w.mul_dense(&x, p, &mut z);
-        let xr = MatRef::from_row_major_slice(&x, n, p);
-        let zr = MatRef::from_row_major_slice(&z, n, p);
-        let mut h = Mat::<f64>::zeros(p, p);
-        faer::linalg::matmul::matmul(&mut h, Accum::Replace, xr.transpose(), zr, 1.0, par);
+        let h = gram(&x, &z, n, p, p);
         let hs = Mat::<f64>::from_fn(p, p, |a, b| 0.5 * (h[(a, b)] + h[(b, a)]));
         let evd = hs
             .self_adjoint_eigen(Side::Lower)
@@ -76,14 +74,7 @@ pub(crate) fn top_eigenpairs(
         if converged || it + 1 == max_iters.max(1) {
             let s_top = Mat::<f64>::from_fn(p, d, |a, t| evd.U()[(a, p - 1 - t)]);
             let mut v = vec![0.0; n * d];
-            faer::linalg::matmul::matmul(
-                MatMut::from_row_major_slice_mut(&mut v, n, d),
-                Accum::Replace,
-                xr,
-                &s_top,
-                1.0,
-                par,
-            );
+            mul_small(&x, n, p, s_top.as_ref(), &mut v);
             return Ok(Eigenpairs {
                 values: theta,
                 vectors: v,
@@ -129,8 +120,52 @@ fn dense_top(w: &SparseBlock, d: usize) -> Result<Eigenpairs, MatchingError> {
     })
 }
 
-/// Thin-QR orthonormal basis of the row-major `n x p` block `z`, returned row-major.
+/// Orthonormal basis of the row-major `n x p` block `z`, returned row-major: Cholesky
+/// QR (`G = Z^T Z = L L^T`, `X = Z L^-T`), which is all matrix products; one pass
+/// suffices because `Z = W X` with orthonormal `X` is well conditioned on the dominant
+/// subspace (orthogonality error ~ cond(Z)^2 eps). Falls back to Householder QR when
+/// `G` is numerically singular (e.g. the random start of a tiny problem).
 fn orthonormalize(z: &[f64], n: usize, p: usize) -> Result<Vec<f64>, MatchingError> {
+    let mut x = z.to_vec();
+    if !cholesky_qr_step(&mut x, n, p) {
+        return householder(z, n, p);
+    }
+    if let Some(index) = x.iter().position(|v| !v.is_finite()) {
+        return Err(MatchingError::NonFinite {
+            what: "subspace-iteration basis",
+            index,
+        });
+    }
+    Ok(x)
+}
+
+/// One CholQR pass in place; false when the Gram matrix is numerically singular.
+/// `X <- X L^-T` is applied as a product with the explicit `p x p` inverse, which is
+/// much faster than a triangular solve with `n` right-hand sides.
+fn cholesky_qr_step(x: &mut [f64], n: usize, p: usize) -> bool {
+    let g = gram(x, x, n, p, p);
+    let max_diag = (0..p).map(|i| g[(i, i)]).fold(0.0f64, f64::max);
+    if !(max_diag.is_finite() && max_diag > 0.0) {
+        return false;
+    }
+    let Ok(llt) = g.llt(Side::Lower) else {
+        return false;
+    };
+    let l = llt.L();
+    // Reject near-singular factors: the basis would lose orthogonality.
+    let min_pivot = (0..p).map(|i| l[(i, i)]).fold(f64::INFINITY, f64::min);
+    if min_pivot * min_pivot < 1e-10 * max_diag {
+        return false;
+    }
+    let mut l_inv = Mat::<f64>::identity(p, p);
+    faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, l_inv.as_mut(), Par::Seq);
+    let src = x.to_vec();
+    mul_small(&src, n, p, l_inv.transpose(), x);
+    true
+}
+
+/// Householder thin QR, the robust fallback.
+fn householder(z: &[f64], n: usize, p: usize) -> Result<Vec<f64>, MatchingError> {
     let zm = MatRef::from_row_major_slice(z, n, p).to_owned();
     let q = zm.qr().compute_thin_Q();
     let mut out = vec![0.0; n * p];
@@ -149,7 +184,7 @@ fn orthonormalize(z: &[f64], n: usize, p: usize) -> Result<Vec<f64>, MatchingErr
     Ok(out)
 }
 
-/// A deterministic orthonormal start (splitmix64 uniforms, then thin QR).
+/// A deterministic orthonormal start (splitmix64 uniforms, then orthonormalized).
 fn random_orthonormal(n: usize, p: usize, seed: u64) -> Result<Vec<f64>, MatchingError> {
     let mut state = seed ^ 0x9E37_79B9_7F4A_7C15;
     let x: Vec<f64> = (0..n * p)

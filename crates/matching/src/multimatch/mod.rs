@@ -28,6 +28,7 @@
 //! frames observing them, so the points seen in all frames (the anchor points of the
 //! registration pipeline) come first.
 
+mod dense;
 mod eigen;
 mod nmf;
 mod project;
@@ -99,10 +100,10 @@ impl MultiMatchOptions {
         Self {
             universe,
             oversample: 8,
-            eigen_iters: 30,
-            eigen_tol: 1e-3,
-            procrustes_iters: 3,
-            nmf_iters: 15,
+            eigen_iters: 10,
+            eigen_tol: 1e-2,
+            procrustes_iters: 1,
+            nmf_iters: 10,
             nmf_tol: 1e-3,
             assign_threshold: 0.3,
             refine_iters: 10,

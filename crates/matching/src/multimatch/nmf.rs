@@ -11,7 +11,7 @@
 //! After each update, rows whose sum exceeds one are scaled back to one (a point belongs
 //! to at most one universe point). `W U` is the sparse product; `U^T U` is `d x d`.
 
-use faer::{Accum, Mat, MatMut, MatRef, Par};
+use super::dense::{gram, mul_small};
 use rayon::prelude::*;
 
 use super::sparse::SparseBlock;
@@ -20,24 +20,14 @@ use super::sparse::SparseBlock;
 /// when the largest entry change falls below `tol`. Returns the iterations run.
 pub(crate) fn factorize(w: &SparseBlock, u: &mut [f64], d: usize, iters: usize, tol: f64) -> usize {
     let n = w.rows;
-    let par = Par::rayon(0);
     let mut wu = vec![0.0; n * d];
     let mut ug = vec![0.0; n * d];
     const BETA: f64 = 0.5;
     const EPS: f64 = 1e-12;
     for it in 0..iters {
         w.mul_dense(u, d, &mut wu);
-        let ur = MatRef::from_row_major_slice(u, n, d);
-        let mut g = Mat::<f64>::zeros(d, d);
-        faer::linalg::matmul::matmul(&mut g, Accum::Replace, ur.transpose(), ur, 1.0, par);
-        faer::linalg::matmul::matmul(
-            MatMut::from_row_major_slice_mut(&mut ug, n, d),
-            Accum::Replace,
-            ur,
-            &g,
-            1.0,
-            par,
-        );
+        let g = gram(u, u, n, d, d);
+        mul_small(u, n, d, g.as_ref(), &mut ug);
         let change = u
             .par_chunks_mut(d)
             .zip(wu.par_chunks(d))

@@ -15,7 +15,6 @@ use rayon::prelude::*;
 use super::sparse::SparseBlock;
 use super::{MultiMatchOptions, PairMatches, PairwiseMatching};
 use crate::MatchingError;
-use crate::assignment::{AssignmentOptions, solve};
 
 /// Per frame, per point, the universe id (before renumbering).
 pub(crate) type Labels = Vec<Vec<Option<usize>>>;
@@ -288,33 +287,11 @@ pub(crate) fn merge_splits(
     labels
 }
 
-/// Partial assignment of the rows of a row-major `m x d` score block to universe ids,
-/// skipping rows with no score at the threshold.
+/// Partial assignment of the rows of a row-major `m x d` score block to universe ids.
 fn assign_rows(
     block: &[f64],
     d: usize,
     threshold: f64,
 ) -> Result<Vec<Option<usize>>, MatchingError> {
-    let m = block.len() / d;
-    let candidates: Vec<usize> = block
-        .chunks_exact(d)
-        .enumerate()
-        .filter(|(_, row)| row.iter().any(|&v| v >= threshold))
-        .map(|(p, _)| p)
-        .collect();
-    let mut scores = Vec::with_capacity(candidates.len() * d);
-    for &p in &candidates {
-        scores.extend_from_slice(&block[p * d..(p + 1) * d]);
-    }
-    let a = solve(
-        &scores,
-        candidates.len(),
-        d,
-        AssignmentOptions::maximize().with_threshold(threshold),
-    )?;
-    let mut labels = vec![None; m];
-    for (c, col) in a.row_to_col.iter().enumerate() {
-        labels[candidates[c]] = *col;
-    }
-    Ok(labels)
+    super::rotation::round_block(block, d, threshold)
 }

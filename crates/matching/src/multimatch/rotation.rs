@@ -15,7 +15,9 @@
 //!
 //! The result `U = max(Y Q, 0)` starts the non-negative factorization.
 
-use faer::{Accum, Mat, MatMut, MatRef, Par};
+use faer::{Accum, Mat, Par};
+
+use super::dense::mul_small;
 use rayon::prelude::*;
 
 use crate::MatchingError;
@@ -29,21 +31,12 @@ pub(crate) fn rotate_to_indicator(
     linked_mass: &[f64],
     procrustes_iters: usize,
 ) -> Result<Vec<f64>, MatchingError> {
-    let par = Par::rayon(0);
     let z = greedy_rounding(y, d, offsets, linked_mass)?;
     let mut q = polar_of(&y_t_z(y, d, &z))?;
 
-    let yr = MatRef::from_row_major_slice(y, n, d);
     let mut u = vec![0.0; n * d];
     for it in 0..=procrustes_iters {
-        faer::linalg::matmul::matmul(
-            MatMut::from_row_major_slice_mut(&mut u, n, d),
-            Accum::Replace,
-            yr,
-            &q,
-            1.0,
-            par,
-        );
+        mul_small(y, n, d, q.as_ref(), &mut u);
         if it == procrustes_iters {
             break;
         }
@@ -92,20 +85,35 @@ fn polar_of(m: &Mat<f64>) -> Result<Mat<f64>, MatchingError> {
     Ok(q)
 }
 
-/// Partial-permutation rounding of one frame's rows (`m x d` scores) with threshold.
-fn round_block(
+/// Partial-permutation rounding of one frame's rows (`m x d` scores) with threshold;
+/// rows with no score at the threshold cannot be assigned and skip the solve.
+pub(crate) fn round_block(
     block: &[f64],
     d: usize,
     threshold: f64,
 ) -> Result<Vec<Option<usize>>, MatchingError> {
-    let m = block.len() / d;
+    let m = block.len() / d.max(1);
+    let candidates: Vec<usize> = block
+        .chunks_exact(d)
+        .enumerate()
+        .filter(|(_, row)| row.iter().any(|&v| v >= threshold))
+        .map(|(p, _)| p)
+        .collect();
+    let mut scores = Vec::with_capacity(candidates.len() * d);
+    for &p in &candidates {
+        scores.extend_from_slice(&block[p * d..(p + 1) * d]);
+    }
     let a = solve(
-        block,
-        m,
+        &scores,
+        candidates.len(),
         d,
         AssignmentOptions::maximize().with_threshold(threshold),
     )?;
-    Ok(a.row_to_col)
+    let mut labels = vec![None; m];
+    for (c, col) in a.row_to_col.iter().enumerate() {
+        labels[candidates[c]] = *col;
+    }
+    Ok(labels)
 }
 
 /// Greedy sequential rounding of the embedding: frame by frame, each point is assigned
