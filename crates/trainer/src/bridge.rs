@@ -14,8 +14,9 @@
 //!   back-propagates further through the surrogate `sum_k <x_k, g_in_k>` (its gradient
 //!   with respect to the inputs `x_k` is exactly `g_in_k`).
 //!
-//! Every libtorch pass keeps the graph, since later passes walk the shared upstream
-//! part again. No second copy of a kernel in tch ops is needed.
+//! The leaf passes keep the graph, since later passes walk parts of it again; the final
+//! parameter pass is one ordinary backward through the network. No second copy of a
+//! kernel in tch ops is needed.
 
 use tch::{Kind, Tensor};
 
@@ -153,24 +154,27 @@ impl Tape {
     /// Back-propagates the scalar `loss` through libtorch and every recorded op, and
     /// returns the gradient of the loss with respect to each of `params` (zeros for a
     /// parameter the loss does not reach). The tape is consumed.
+    ///
+    /// Two phases keep the cost near one ordinary backward pass: first the gradients on
+    /// the ops' output leaves are completed in reverse order, each libtorch pass asked
+    /// only for leaves (so it walks the short stretch between ops, never the network);
+    /// then one pass from `loss + sum_k surrogate_k` yields every parameter gradient, by
+    /// linearity of the gradient in its roots.
     pub fn backward(self, loss: &Tensor, params: &[Tensor]) -> Result<Vec<Tensor>, TrainerError> {
-        let mut targets: Vec<Tensor> = params.iter().map(|p| p.shallow_clone()).collect();
+        let mut leaves: Vec<Tensor> = Vec::new();
+        let mut first_leaf = Vec::with_capacity(self.records.len());
         for record in &self.records {
-            targets.extend(record.outputs.iter().map(|t| t.shallow_clone()));
+            first_leaf.push(leaves.len());
+            leaves.extend(record.outputs.iter().map(|t| t.shallow_clone()));
         }
-        let mut grads: Vec<Tensor> = targets.iter().map(|t| t.zeros_like()).collect();
-        accumulate(loss, &targets, &mut grads, "loss backward")?;
+        let mut leaf_grads: Vec<Tensor> = leaves.iter().map(|t| t.zeros_like()).collect();
+        accumulate(loss, &leaves, &mut leaf_grads, "loss backward")?;
 
-        // Output leaves of record r sit at targets[offsets[r]..offsets[r] + n_outputs].
-        let mut offsets = Vec::with_capacity(self.records.len());
-        let mut next = params.len();
-        for record in &self.records {
-            offsets.push(next);
-            next += record.outputs.len();
-        }
-        for (record, &offset) in self.records.iter().zip(&offsets).rev() {
+        let mut surrogates: Vec<Tensor> = Vec::new();
+        for (r, record) in self.records.iter().enumerate().rev() {
+            let offset = first_leaf[r];
             let output_grads: Vec<HostTensor> = (0..record.outputs.len())
-                .map(|k| HostTensor::from_tensor(&grads[offset + k]))
+                .map(|k| HostTensor::from_tensor(&leaf_grads[offset + k]))
                 .collect::<Result<_, _>>()?;
             let input_grads = record.op.backward(&output_grads)?;
             if input_grads.len() != record.inputs.len() {
@@ -202,10 +206,23 @@ impl Tape {
                 });
             }
             if let Some(surrogate) = surrogate {
-                accumulate(&surrogate, &targets, &mut grads, record.op.name())?;
+                // Only the leaves of earlier ops can lie upstream of this op's inputs.
+                accumulate(
+                    &surrogate,
+                    &leaves[..offset],
+                    &mut leaf_grads[..offset],
+                    record.op.name(),
+                )?;
+                surrogates.push(surrogate);
             }
         }
-        Ok(grads.into_iter().take(params.len()).collect())
+
+        let mut grads: Vec<Tensor> = params.iter().map(|p| p.zeros_like()).collect();
+        let total = surrogates
+            .into_iter()
+            .fold(loss.to_kind(Kind::Double), |acc, s| acc + s);
+        accumulate(&total, params, &mut grads, "parameter backward")?;
+        Ok(grads)
     }
 }
 

@@ -93,6 +93,9 @@ pub struct PipelineConfig {
     pub coarse_sinkhorn_iterations: usize,
     /// Sinkhorn iterations of the pixel matching.
     pub fine_sinkhorn_iterations: usize,
+    /// The Sampson error (px^2) is divided by the square of this before it enters the
+    /// pixel-matching score as `gamma`.
+    pub geometric_scale_px: f64,
     /// Weight decay of the per-iteration registration loss: `decay^(T - t)`.
     pub loss_decay: f64,
     /// Weight of the cycle-consistency loss.
@@ -163,6 +166,7 @@ impl TrainConfig {
                 universe_size: 64,
                 max_anchors: 50,
                 window: 7,
+                geometric_scale_px: 2.0,
                 coarse_sinkhorn_iterations: 100,
                 fine_sinkhorn_iterations: 50,
                 loss_decay: 0.8,

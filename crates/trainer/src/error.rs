@@ -43,6 +43,15 @@ pub enum TrainerError {
         /// The underlying error.
         source: std::io::Error,
     },
+    /// Input data cannot be used (too few frames, no valid depth, ...).
+    #[error("unusable data: {reason}")]
+    Data {
+        /// What is wrong, naming the frame.
+        reason: String,
+    },
+    /// A network call failed.
+    #[error("network: {0}")]
+    Network(#[from] anchorreg_network::NetworkError),
     /// A loss or gradient is NaN or infinite.
     #[error("non-finite value in {what}")]
     NonFinite {

@@ -6,7 +6,11 @@
 
 use anchorreg_geometry::kabsch::{KabschSolution, kabsch};
 use anchorreg_geometry::se3::PoseGrad;
+use anchorreg_geometry::sync::{PairwisePose, SyncOptions, ViewGraph};
 use anchorreg_geometry::{Se3, So3, Twist};
+use anchorreg_matching::coherence::{
+    CoherenceBlock, CoherenceCost, CoherenceInput, coherence_cost, coherence_vjp,
+};
 use anchorreg_matching::sinkhorn::{
     BackwardOptions, PlanGradient, SinkhornOptions, SinkhornOutput, SinkhornProblem, sinkhorn,
     sinkhorn_backward,
@@ -282,6 +286,230 @@ impl BridgedOp for SinkhornOp {
             HostTensor {
                 data: vec![grad.dustbin],
                 shape: vec![],
+            },
+        ])
+    }
+}
+
+/// The spatial-coherence cost of a batch of equally sized blocks (the matching crate's
+/// kernel): input `sigma []`, output `eta [B, R, S]`. Points, anchors and blocks are
+/// fixed data of the op (they carry no gradient in training: they come from depth).
+pub struct CoherenceOp {
+    points_i: Vec<[f64; 3]>,
+    points_j: Vec<[f64; 3]>,
+    anchors_i: Vec<[f64; 3]>,
+    anchors_j: Vec<[f64; 3]>,
+    blocks: Vec<CoherenceBlock>,
+    saved: Option<(f64, CoherenceCost)>,
+}
+
+impl CoherenceOp {
+    /// An op over `blocks` (all of the same `R x S` size) of candidate pairs between
+    /// `points_i` and `points_j`, with the matched anchors `anchors_i[a] <-> anchors_j[a]`.
+    pub fn new(
+        points_i: Vec<[f64; 3]>,
+        points_j: Vec<[f64; 3]>,
+        anchors_i: Vec<[f64; 3]>,
+        anchors_j: Vec<[f64; 3]>,
+        blocks: Vec<CoherenceBlock>,
+    ) -> Self {
+        Self {
+            points_i,
+            points_j,
+            anchors_i,
+            anchors_j,
+            blocks,
+            saved: None,
+        }
+    }
+
+    fn input(&self) -> CoherenceInput<'_> {
+        CoherenceInput {
+            points_i: &self.points_i,
+            points_j: &self.points_j,
+            anchors_i: &self.anchors_i,
+            anchors_j: &self.anchors_j,
+        }
+    }
+}
+
+impl BridgedOp for CoherenceOp {
+    fn name(&self) -> &str {
+        "spatial coherence"
+    }
+
+    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let sigma = inputs[0].data.first().copied().unwrap_or(f64::NAN);
+        let (r, s) = match self.blocks.first() {
+            Some(b) => (b.rows.len(), b.cols.len()),
+            None => {
+                return Err(TrainerError::Kernel {
+                    op: self.name().into(),
+                    reason: "no blocks".into(),
+                });
+            }
+        };
+        if self
+            .blocks
+            .iter()
+            .any(|b| b.rows.len() != r || b.cols.len() != s)
+        {
+            return Err(TrainerError::Kernel {
+                op: self.name().into(),
+                reason: "blocks differ in size".into(),
+            });
+        }
+        let cost = coherence_cost(&self.input(), sigma, &self.blocks).map_err(|e| {
+            TrainerError::Kernel {
+                op: "spatial coherence".into(),
+                reason: e.to_string(),
+            }
+        })?;
+        let data: Vec<f64> = cost.eta.iter().flatten().copied().collect();
+        self.saved = Some((sigma, cost));
+        Ok(vec![HostTensor {
+            data,
+            shape: vec![self.blocks.len() as i64, r as i64, s as i64],
+        }])
+    }
+
+    fn backward(&self, output_grads: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let (sigma, cost) = self.saved.as_ref().ok_or_else(|| TrainerError::Kernel {
+            op: "spatial coherence".into(),
+            reason: "backward before forward".into(),
+        })?;
+        let per_block = cost.eta.first().map_or(0, Vec::len);
+        let grad_eta: Vec<Vec<f64>> = output_grads[0]
+            .data
+            .chunks(per_block.max(1))
+            .map(<[f64]>::to_vec)
+            .collect();
+        let grads =
+            coherence_vjp(&self.input(), *sigma, &self.blocks, cost, &grad_eta).map_err(|e| {
+                TrainerError::Kernel {
+                    op: "spatial coherence".into(),
+                    reason: e.to_string(),
+                }
+            })?;
+        Ok(vec![HostTensor {
+            data: vec![grads.sigma],
+            shape: vec![],
+        }])
+    }
+}
+
+/// One transformation-synchronization step over `V` views (the geometry crate's kernel):
+/// inputs `(R_ij [E,3,3], t_ij [E,3], confidence [E])` for the edges, output the
+/// camera-to-world poses `(R_wc [V,3,3], t_wc [V,3])`, view 0 at the identity. The
+/// warm start (the previous absolute poses) is fixed data: the trainer detaches it.
+pub struct SyncStepOp {
+    views: usize,
+    edges: Vec<(usize, usize)>,
+    warm: Vec<Se3>,
+    graph: Option<ViewGraph>,
+}
+
+impl SyncStepOp {
+    /// A step over `views` views with edges `(i, j)` (in the order of the input rows),
+    /// warm-started from camera-to-world poses `warm`.
+    pub fn new(views: usize, edges: Vec<(usize, usize)>, warm: Vec<Se3>) -> Self {
+        Self {
+            views,
+            edges,
+            warm,
+            graph: None,
+        }
+    }
+}
+
+impl BridgedOp for SyncStepOp {
+    fn name(&self) -> &str {
+        "synchronization step"
+    }
+
+    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let e = self.edges.len();
+        if inputs[0].shape != [e as i64, 3, 3]
+            || inputs[1].shape != [e as i64, 3]
+            || inputs[2].shape != [e as i64]
+        {
+            return Err(TrainerError::Shape {
+                what: "synchronization inputs".into(),
+                expected: vec![e as i64, 3, 3],
+                got: inputs[0].shape.clone(),
+            });
+        }
+        let mut pairwise = Vec::with_capacity(e);
+        for (k, &(i, j)) in self.edges.iter().enumerate() {
+            let r = Matrix3::from_row_slice(&inputs[0].data[9 * k..9 * k + 9]);
+            let t = Vector3::from_column_slice(&inputs[1].data[3 * k..3 * k + 3]);
+            let rotation = So3::from_matrix(r).map_err(kernel_error("synchronization step"))?;
+            pairwise.push(PairwisePose {
+                i,
+                j,
+                t_ij: Se3::new(rotation, t),
+                confidence: inputs[2].data[k].max(0.0),
+            });
+        }
+        let graph = ViewGraph::new(self.views, &pairwise, &SyncOptions::default())
+            .map_err(kernel_error("synchronization step"))?;
+        let poses = graph
+            .step(&self.warm)
+            .map_err(kernel_error("synchronization step"))?;
+        self.graph = Some(graph);
+        let mut rotations = Vec::with_capacity(9 * self.views);
+        let mut translations = Vec::with_capacity(3 * self.views);
+        for p in &poses {
+            rotations.extend(matrix_tensor(p.rotation.matrix()).data);
+            translations.extend(vector_tensor(&p.translation).data);
+        }
+        Ok(vec![
+            HostTensor {
+                data: rotations,
+                shape: vec![self.views as i64, 3, 3],
+            },
+            HostTensor {
+                data: translations,
+                shape: vec![self.views as i64, 3],
+            },
+        ])
+    }
+
+    fn backward(&self, output_grads: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        let graph = self.graph.as_ref().ok_or_else(|| TrainerError::Kernel {
+            op: "synchronization step".into(),
+            reason: "backward before forward".into(),
+        })?;
+        let d_poses: Vec<PoseGrad> = (0..self.views)
+            .map(|v| PoseGrad {
+                d_rotation: Matrix3::from_row_slice(&output_grads[0].data[9 * v..9 * v + 9]),
+                d_translation: Vector3::from_column_slice(&output_grads[1].data[3 * v..3 * v + 3]),
+            })
+            .collect();
+        let grads = graph
+            .step_vjp(&self.warm, &d_poses)
+            .map_err(kernel_error("synchronization step"))?;
+        let e = self.edges.len() as i64;
+        Ok(vec![
+            HostTensor {
+                data: grads
+                    .d_pairwise
+                    .iter()
+                    .flat_map(|g| matrix_tensor(&g.d_rotation).data)
+                    .collect(),
+                shape: vec![e, 3, 3],
+            },
+            HostTensor {
+                data: grads
+                    .d_pairwise
+                    .iter()
+                    .flat_map(|g| vector_tensor(&g.d_translation).data)
+                    .collect(),
+                shape: vec![e, 3],
+            },
+            HostTensor {
+                data: grads.d_confidence.clone(),
+                shape: vec![e],
             },
         ])
     }

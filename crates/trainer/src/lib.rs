@@ -7,6 +7,7 @@ pub mod config;
 pub mod error;
 pub mod kernels;
 pub mod losses;
+pub mod pipeline;
 
 pub use adam::Adam;
 pub use bridge::{BridgedOp, HostTensor, Tape};
