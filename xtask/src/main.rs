@@ -41,6 +41,12 @@ enum Command {
         #[arg(last = true)]
         criterion_args: Vec<String>,
     },
+    /// Train a model (`anchorreg-train`, release build, libtorch set up first).
+    Train {
+        /// Arguments of `anchorreg-train` (e.g. `--config configs/cpu.toml --out runs/cpu`).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Render synthetic RGB-D scenes in the 3DMatch layout.
     Render {
         /// Arguments of `anchorreg-render` (e.g. `--scenes 4 --frames 100 --out DIR`).
@@ -75,6 +81,7 @@ fn main() -> Result<()> {
             criterion_args,
         } => tasks::bench(&which, &criterion_args),
         Command::Render { args } => tasks::render(&args),
+        Command::Train { args } => tasks::run_trainer_binary("anchorreg-train", &args),
     }
 }
 

@@ -131,3 +131,21 @@ pub fn render(args: &[String]) -> Result<()> {
     command.args(args);
     run(command, "anchorreg-render")
 }
+
+/// Runs a binary of the trainer crate (release build) with the libtorch environment.
+pub fn run_trainer_binary(binary: &str, args: &[String]) -> Result<()> {
+    let torch = Libtorch::ensure()?;
+    let mut command = cargo_with_torch(&torch);
+    command.args([
+        "run",
+        "--release",
+        "--quiet",
+        "-p",
+        "anchorreg-trainer",
+        "--bin",
+        binary,
+        "--",
+    ]);
+    command.args(args);
+    run(command, binary)
+}

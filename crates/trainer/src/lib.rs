@@ -2,12 +2,14 @@
 //! geometry and matching crates to the network's autograd graph through [`bridge`].
 
 pub mod adam;
+pub mod baselines;
 pub mod bridge;
 pub mod config;
 pub mod error;
 pub mod kernels;
 pub mod losses;
 pub mod pipeline;
+pub mod train;
 
 pub use adam::Adam;
 pub use bridge::{BridgedOp, HostTensor, Tape};

@@ -1,0 +1,1 @@
+//! The SyncMatch-style baseline training modes (being written).
