@@ -542,3 +542,36 @@ mod validation {
         assert!(matches!(out[1], Err(MatchingError::NonFinite { .. })));
     }
 }
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        #[test]
+        fn fast_tracks_reference_and_columns_hold(
+            m in 1usize..14,
+            n in 1usize..14,
+            seed in any::<u64>(),
+            scale in 0.1f64..50.0,
+            alpha in -5.0f64..5.0,
+            iters in 1usize..60,
+        ) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let s = random_scores(&mut rng, m, n, scale);
+            let problem = SinkhornProblem::new(&s, m, n, alpha);
+            let opts = SinkhornOptions::fixed(iters);
+            let fast = sinkhorn(&problem, &opts).unwrap();
+            let reference = sinkhorn_log(&problem, &opts).unwrap();
+            prop_assert_eq!(fast.iterations, iters);
+            prop_assert!(max_abs_diff(&fast.plan, &reference.plan) < 1e-9);
+            let (_, cols) = sums(&fast);
+            for j in 0..n {
+                prop_assert!((cols[j] - 1.0).abs() < 1e-9);
+            }
+            prop_assert!((cols[n] - m as f64).abs() < 1e-9 * m as f64);
+        }
+    }
+}

@@ -341,7 +341,7 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
                 .for_each(pass);
         }
         let err = self.stats.iter().fold(0.0_f64, |e, s| e.max(s.err));
-        if err <= tolerance {
+        if tolerance > 0.0 && err <= tolerance {
             return Step::Converged;
         }
         if self.stats.iter().any(|s| s.bad) {

@@ -108,7 +108,7 @@ fn iterate<T: SinkhornScalar>(
             err = err.max(((row_sum - ai) / ai).abs());
             lse_rows[i] = l;
         }
-        if it > 0 && err <= options.tolerance {
+        if it > 0 && options.tolerance > 0.0 && err <= options.tolerance {
             // The previous iterate already meets the tolerance.
             iterations = it;
             break;
