@@ -217,11 +217,11 @@ fn frame_id_of(token: &str, scene: &str) -> Option<u64> {
     let stem = stem
         .find(scene)
         .map_or(stem, |at| &stem[at + scene.len()..]);
+    // `end` follows an ASCII digit, so it is a char boundary; so is the start of the
+    // digit run (the first byte after a possibly multi-byte non-digit).
     let end = stem.rfind(|c: char| c.is_ascii_digit())? + 1;
-    let start = stem[..end]
-        .rfind(|c: char| !c.is_ascii_digit())
-        .map_or(0, |p| p + 1);
-    stem[start..end].parse().ok()
+    let head = stem[..end].trim_end_matches(|c: char| c.is_ascii_digit());
+    stem[head.len()..end].parse().ok()
 }
 
 /// Parses a pair list (formats in the module documentation).
@@ -424,6 +424,10 @@ mod tests {
         let rows = parse_pair_list(&full, p).unwrap();
         let t = rows[0].relative_pose.unwrap();
         assert_eq!(t.translation.x, 0.5);
+
+        // Non-ASCII text around the numbers (found by fuzzing) must not split a char.
+        let rows = parse_pair_list("scene0001_00_é7.jpg scene0001_00_ü8.jpg\n", p).unwrap();
+        assert_eq!((rows[0].frame_i, rows[0].frame_j), (7, 8));
 
         for bad in [
             "scene0707_00 0\n",
