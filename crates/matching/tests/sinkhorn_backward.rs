@@ -492,3 +492,32 @@ mod validation {
         ));
     }
 }
+
+mod batch {
+    use super::*;
+    use anchorreg_matching::sinkhorn::{sinkhorn_backward_batch, sinkhorn_batch};
+
+    #[test]
+    fn backward_batch_matches_single_calls() {
+        let exs = examples();
+        let problems: Vec<_> = exs.iter().map(|e| e.problem()).collect();
+        let fwds: Vec<_> = sinkhorn_batch(&problems, &SinkhornOptions::to_tolerance(1e-12, 10_000))
+            .into_iter()
+            .map(|r| r.unwrap())
+            .collect();
+        let ws: Vec<Vec<f64>> = fwds
+            .iter()
+            .enumerate()
+            .map(|(k, f)| weights(k as u64, f.plan.len()))
+            .collect();
+        let pairs: Vec<_> = fwds
+            .iter()
+            .zip(&ws)
+            .map(|(f, w)| (f, PlanGradient::Augmented(w)))
+            .collect();
+        let o = BackwardOptions::default();
+        for ((f, g), batched) in pairs.iter().zip(sinkhorn_backward_batch(&pairs, &o)) {
+            assert_eq!(batched.unwrap(), sinkhorn_backward(f, *g, &o).unwrap());
+        }
+    }
+}

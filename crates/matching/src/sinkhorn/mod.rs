@@ -55,7 +55,7 @@
 //! - [`sinkhorn_log`]: log-domain reference ([`reference`]).
 //! - [`sinkhorn`]: the fast path, exp-domain scaling with absorption into the log duals,
 //!   stable for any score magnitude ([`fast`]); [`sinkhorn_batch`] runs many problems in
-//!   parallel ([`batch`]).
+//!   parallel ([`batch`]), [`sinkhorn_backward_batch`] their backward passes.
 //! - [`sinkhorn_backward`]: the vector-Jacobian product by implicit differentiation at the
 //!   fixed point ([`backward`]).
 
@@ -68,7 +68,7 @@ mod scalar;
 pub use backward::{
     BackwardOptions, BackwardSolver, PlanGradient, SinkhornGradient, sinkhorn_backward,
 };
-pub use batch::sinkhorn_batch;
+pub use batch::{sinkhorn_backward_batch, sinkhorn_batch};
 pub use fast::sinkhorn;
 pub use reference::sinkhorn_log;
 pub use scalar::SinkhornScalar;
