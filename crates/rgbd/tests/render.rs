@@ -422,3 +422,49 @@ mod writer {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
+
+mod photos {
+    use super::*;
+    use anchorreg_rgbd::render::PhotoLibrary;
+
+    #[test]
+    fn textures_can_be_cropped_from_a_photo_folder() {
+        let dir = temp_dir("photos");
+        // A "photograph": a smooth red-blue gradient.
+        let img = image::RgbImage::from_fn(96, 64, |x, y| {
+            image::Rgb([200, (x * 2) as u8, (y * 3) as u8])
+        });
+        img.save(dir.join("a.png")).unwrap();
+        std::fs::write(dir.join("notes.txt"), "not an image").unwrap();
+        let lib = PhotoLibrary::load(&dir).unwrap();
+        assert_eq!(lib.len(), 1);
+        let cfg = SceneConfig {
+            texture_size: 32,
+            photo_fraction: 1.0,
+            ..SceneConfig::default()
+        };
+        let scene = Scene::generate(1, &cfg, Some(&lib)).unwrap();
+        // Every non-dark texture is a crop: red dominates its mean colour.
+        let reddish = scene
+            .textures
+            .iter()
+            .filter(|t| {
+                let m = t.mean();
+                m[0] > 2.0 * m[1] && m[0] > 0.3
+            })
+            .count();
+        assert!(
+            reddish >= scene.textures.len() - 1,
+            "{reddish} of {}",
+            scene.textures.len()
+        );
+        // A corrupt image is an error naming the file; an empty folder too.
+        std::fs::write(dir.join("b.jpg"), b"garbage").unwrap();
+        let err = PhotoLibrary::load(&dir).unwrap_err();
+        assert!(err.to_string().contains("b.jpg"), "{err}");
+        let empty = temp_dir("photos-empty");
+        assert!(PhotoLibrary::load(&empty).is_err());
+        std::fs::remove_dir_all(dir).unwrap();
+        std::fs::remove_dir_all(empty).unwrap();
+    }
+}
