@@ -96,3 +96,31 @@ fn clip_loading_keeps_order() {
     let names: Vec<&str> = clip.frames.iter().map(|f| f.name.as_str()).collect();
     assert_eq!(names, ["frame-003160", "frame-003180", "frame-003200"]);
 }
+
+#[test]
+fn scene_with_sequences_and_scene_level_intrinsics() {
+    // The 3DMatch zip layout: camera-intrinsics.txt at scene level, frames in seq-XX.
+    let src = common::sun3d_dir();
+    let scene = common::temp_dir("scene").join("sun3d-office");
+    for (seq, frames) in [("seq-01", 3160..3163), ("seq-02", 3170..3172)] {
+        std::fs::create_dir_all(scene.join(seq)).unwrap();
+        for k in frames {
+            for kind in ["color.png", "depth.png", "pose.txt"] {
+                let name = format!("frame-{k:06}.{kind}");
+                std::fs::copy(src.join(&name), scene.join(seq).join(&name)).unwrap();
+            }
+        }
+    }
+    std::fs::copy(
+        src.join("camera-intrinsics.txt"),
+        scene.join("camera-intrinsics.txt"),
+    )
+    .unwrap();
+    let seqs = threedmatch::open_scene(&scene).unwrap();
+    let names: Vec<&str> = seqs.iter().map(|s| s.name()).collect();
+    assert_eq!(names, ["sun3d-office/seq-01", "sun3d-office/seq-02"]);
+    assert_eq!((seqs[0].len(), seqs[1].len()), (3, 2));
+    assert_eq!(seqs[1].entries()[0].frame_id, 3170);
+    assert!(seqs[1].load(1).is_ok());
+    std::fs::remove_dir_all(scene.parent().unwrap()).ok();
+}
