@@ -42,11 +42,17 @@ const SHIFT: f64 = 1e-6;
 /// Most vectors the subspace iteration carries (fewer when `3N` is smaller).
 const BLOCK: usize = 24;
 
+/// Below this per-iteration change, three iterations that fail to halve it end the
+/// iteration (unconverged if still above the tolerance).
+const STALL_FLOOR: f64 = 1e-7;
+
 impl ViewGraph {
     /// Sparse spectral synchronization (module docs of `sync::spectral`): camera-to-world
     /// poses with view 0 at the identity. Runs at most `options.max_iterations`
     /// shift-invert iterations, stopping once no rotation block moves by more than
-    /// `options.tolerance` (Frobenius); `SyncSolution::iterations` counts them.
+    /// `options.tolerance` (Frobenius), or once the change stalls below `1e-7` at the
+    /// rounding floor (then `converged` is false and `last_change` says how close it got);
+    /// `SyncSolution::iterations` counts them.
     ///
     /// Prefer it to [`ViewGraph::solve`] on long sparse sequences; on dense graphs the
     /// factorization fills in (`O(N^3)`) and the power iteration converges in a few steps.
@@ -130,6 +136,8 @@ impl ViewGraph {
         let mut rotations = self.read_rotations(&self.ritz_top3(&u)?);
         let mut iterations = 0;
         let mut last_change = f64::INFINITY;
+        let mut previous = f64::INFINITY;
+        let mut stalled = 0;
         while iterations < options.max_iterations {
             llt.solve_in_place(u.as_mut());
             if u.col_iter().any(|c| c.iter().any(|v| !v.is_finite())) {
@@ -149,6 +157,17 @@ impl ViewGraph {
             if last_change <= options.tolerance {
                 break;
             }
+            // At the rounding floor of the shifted solve (about 1e-9 for 1024-view
+            // chains) the change stops contracting: stop there rather than spin.
+            stalled = if last_change <= STALL_FLOOR && last_change > 0.5 * previous {
+                stalled + 1
+            } else {
+                0
+            };
+            if stalled >= 3 {
+                break;
+            }
+            previous = last_change;
         }
         Ok((rotations, iterations, last_change))
     }
