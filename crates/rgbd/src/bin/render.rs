@@ -71,12 +71,29 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     }
 }
 
+/// Whether `dir` lies inside a `shared/data` directory (the real test fixtures).
+fn is_shared_test_data(dir: &std::path::Path) -> bool {
+    let path = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    let parts: Vec<_> = path
+        .components()
+        .map(|c| c.as_os_str().to_owned())
+        .collect();
+    parts.windows(2).any(|w| w[0] == "shared" && w[1] == "data")
+}
+
 fn main() -> Result<()> {
     let args = Args::parse();
     if args.scenes == 0 || args.frames == 0 {
         bail!("--scenes and --frames must be positive");
     }
     let photos = match &args.textures {
+        Some(dir) if is_shared_test_data(dir) => {
+            bail!(
+                "--textures {} points into the shared test data; real test frames must not \
+                 become training textures",
+                dir.display()
+            )
+        }
         Some(dir) => Some(
             PhotoLibrary::load(dir)
                 .with_context(|| format!("loading textures from {}", dir.display()))?,
