@@ -1,7 +1,7 @@
 //! A static 3D kd-tree for nearest-neighbour queries.
 //!
 //! The tree is implicit: the points are permuted so that every range `[lo, hi)` with
-//! more than [`LEAF_SIZE`] points is split at `mid = (lo + hi) / 2` along the axis of
+//! more than `LEAF_SIZE` (8) points is split at `mid = (lo + hi) / 2` along the axis of
 //! largest spread, with `points[lo..mid] <= points[mid] <= points[mid + 1..hi]` on that
 //! axis. Building costs `O(n log n)` expected (quickselect per level), a query
 //! `O(log n)` on well-spread data. No allocation happens during a query.

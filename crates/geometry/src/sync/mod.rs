@@ -41,7 +41,7 @@
 //! [`ViewGraph::solve`] repeats the step to convergence from a maximum-confidence
 //! spanning-tree chaining ([`ViewGraph::spanning_tree_poses`]), exact for consistent
 //! input. Two views fall back to the pairwise pose, as in SyncMatch. The dense spectral
-//! solution with faer's self-adjoint eigendecomposition lives in [`reference`], as a
+//! solution with faer's self-adjoint eigendecomposition lives in [`mod@reference`], as a
 //! check and a benchmark baseline. On long sparse sequences the power iteration needs
 //! `O(N^2)` steps to converge; [`ViewGraph::solve_spectral`] ([`spectral`]) computes the
 //! same spectral solution with sparse Cholesky factorizations instead.
