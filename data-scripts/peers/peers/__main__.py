@@ -74,6 +74,11 @@ def run(args) -> dict:
     if not pairs:
         raise data.DataError(f"{args.sequence}: no pairs for {n} frames at gap {args.gap}")
     methods = args.methods.split(",")
+    # Load the libraries before timing, so the first pair does not pay for the import.
+    if "sift_ransac" in methods:
+        import cv2  # noqa: F401
+    if {"fpfh_ransac_icp", "rgbd_odometry"} & set(methods):
+        import open3d  # noqa: F401
     cache: dict[int, data.Frame] = {}
 
     def frame(k):
