@@ -100,10 +100,10 @@ impl MultiMatchOptions {
         Self {
             universe,
             oversample: 8,
-            eigen_iters: 10,
-            eigen_tol: 1e-2,
+            eigen_iters: 8,
+            eigen_tol: 5e-2,
             procrustes_iters: 1,
-            nmf_iters: 10,
+            nmf_iters: 6,
             nmf_tol: 1e-3,
             assign_threshold: 0.3,
             refine_iters: 10,

@@ -224,20 +224,35 @@ impl SparseBlock {
     }
 
     /// `out = self * x` for a row-major dense `x` of `cols x p`; `out` is `rows x p`.
+    ///
+    /// The product gathers one row of `x` per stored entry, at random: it is bound by
+    /// memory traffic, so `x` is read as an f32 copy (half the bytes) and accumulated in
+    /// f64. Its relative rounding (~1e-7) is far below what the eigensolver and the
+    /// factorization updates resolve.
     pub(crate) fn mul_dense(&self, x: &[f64], p: usize, out: &mut [f64]) {
         debug_assert_eq!(x.len(), self.cols * p);
         debug_assert_eq!(out.len(), self.rows * p);
         if p == 0 {
             return;
         }
+        let mut x32 = vec![0.0f32; x.len()];
+        x32.par_chunks_mut(4096)
+            .zip(x.par_chunks(4096))
+            .for_each(|(d, s)| {
+                for (a, b) in d.iter_mut().zip(s) {
+                    *a = *b as f32;
+                }
+            });
         out.par_chunks_mut(p)
             .enumerate()
             .with_min_len(64)
             .for_each(|(r, o)| {
                 o.fill(0.0);
-                for (c, w) in self.row(r) {
-                    for (oi, xi) in o.iter_mut().zip(&x[c * p..(c + 1) * p]) {
-                        *oi += w * xi;
+                let range = self.row_ptr[r]..self.row_ptr[r + 1];
+                for (&c, &w) in self.col_idx[range.clone()].iter().zip(&self.values[range]) {
+                    let c = c as usize;
+                    for (oi, &xi) in o.iter_mut().zip(&x32[c * p..(c + 1) * p]) {
+                        *oi += w * xi as f64;
                     }
                 }
             });

@@ -63,7 +63,8 @@ fn transpose_and_product_match_dense() {
     for r in 0..13 {
         for q in 0..p {
             let want: f64 = (0..7).map(|c| db[r * 7 + c] * x[c * p + q]).sum();
-            assert_relative_eq!(out[r * p + q], want, epsilon = 1e-12);
+            // The product reads x in f32 (see `mul_dense`).
+            assert_relative_eq!(out[r * p + q], want, epsilon = 1e-6);
         }
     }
 }
