@@ -52,6 +52,12 @@ pub enum TrainerError {
     /// A network call failed.
     #[error("network: {0}")]
     Network(#[from] anchorreg_network::NetworkError),
+    /// A training mode needs ground-truth poses the clip does not have.
+    #[error("{method} needs ground-truth poses for every frame of the clip")]
+    GroundTruthRequired {
+        /// The training mode, as written in the configuration.
+        method: String,
+    },
     /// A loss or gradient is NaN or infinite.
     #[error("non-finite value in {what}")]
     NonFinite {

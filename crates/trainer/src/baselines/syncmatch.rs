@@ -1,0 +1,512 @@
+//! SyncMatch (El Banani et al. 2023) and two of the paper's module swaps on it.
+//!
+//! - **SyncMatch**: unit descriptors of `Z` (the fine head over the full-map attention at
+//!   1/2 resolution, distance embedding off), nearest neighbours between every pair of
+//!   views by cosine similarity with Lowe-ratio weights `w = 1 - d_1 / d_2`, the top-K
+//!   per pair, weighted Procrustes on randomized subsets (the subset whose solution has
+//!   the lowest weighted residual over all matches wins, no inlier threshold),
+//!   transformation synchronization, and the weighted registration loss of the matches
+//!   under the synchronized poses.
+//! - **SyncMatch+PE**: the same matches; the paper's pose block (Kabsch, GRU update with
+//!   the SE(3) retraction, one synchronization step) iterated, sequence-weighted loss.
+//! - **SyncMatch+GC**: a first SyncMatch pass gives the poses; every candidate pair is
+//!   re-scored by `cos - gamma / s^2` with the paper's geometric cost `gamma` and
+//!   re-matched; Procrustes, synchronization and the loss run on the new matches.
+
+use std::time::Instant;
+
+use anchorreg_geometry::kabsch::kabsch;
+use anchorreg_geometry::sampson::{SampsonOptions, geometric_cost_matrix};
+use anchorreg_geometry::{Se3, Twist};
+use anchorreg_network::{AnchorGeometry, FeatureNetwork, PoseObservation, gru::pose_input};
+use nalgebra::{Point2, Point3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tch::{Kind, Tensor};
+
+use super::ratio::{RatioMatches, ratio_top_k};
+use super::{
+    Edge, MAX_MATCH_POINTS, PROCRUSTES_SUBSETS, TOP_K, absolute_from_pairs, all_pairs,
+    pair_from_absolute, relative_from_absolute, synchronize_edges,
+};
+use crate::TrainerError;
+use crate::bridge::Tape;
+use crate::config::{Method, TrainConfig};
+use crate::kernels::{KabschOp, RetractOp};
+use crate::losses::sequence_weight;
+use crate::pipeline::clip::{PointGrid, PreparedClip};
+use crate::pipeline::inner::{PairMatch, from_se3, to_se3};
+use crate::pipeline::{StageTimes, StepOutput};
+
+/// Valid-depth pixels of `grid` on the coarsest regular stride that keeps at most `max`
+/// of them.
+pub fn sample_pixels(grid: &PointGrid, max: usize) -> Vec<usize> {
+    let mut stride = 1;
+    loop {
+        let picked: Vec<usize> = (0..grid.height)
+            .step_by(stride)
+            .flat_map(|v| (0..grid.width).step_by(stride).map(move |u| (u, v)))
+            .map(|(u, v)| v * grid.width + u)
+            .filter(|&p| grid.valid[p])
+            .collect();
+        if picked.len() <= max.max(1) {
+            return picked;
+        }
+        stride += 1;
+    }
+}
+
+/// Unit descriptors of `Z` on the 1/2-resolution grid with the distance embedding off,
+/// `[V, D, h * w]`. A network built with the embedding gets no valid anchor, which its
+/// attention turns into a zero embedding.
+pub fn plain_descriptors(
+    net: &FeatureNetwork,
+    clip: &PreparedClip,
+    features: &Tensor,
+) -> Result<Tensor, TrainerError> {
+    let fine = if net.attention().uses_distance_embedding() {
+        let views = clip.views() as i64;
+        let anchors = Tensor::zeros([views, 1, 3], (Kind::Float, net.device()));
+        let anchor_valid = Tensor::zeros([views, 1], (Kind::Bool, net.device()));
+        let geometry = AnchorGeometry {
+            points: &clip.half_points,
+            point_valid: Some(&clip.half_valid),
+            anchors: &anchors,
+            anchor_valid: Some(&anchor_valid),
+        };
+        net.refine(features, Some(&geometry))?
+    } else {
+        net.refine(features, None)?
+    };
+    let descriptors = net.fine_descriptors(&fine)?;
+    let size = descriptors.size();
+    Ok(descriptors.view([size[0], size[1], -1]))
+}
+
+/// The sampled pixels and their descriptors `[N, D]` of every view.
+struct Views {
+    pixels: Vec<Vec<usize>>,
+    descriptors: Vec<Tensor>,
+}
+
+impl Views {
+    fn new(clip: &PreparedClip, flat: &Tensor) -> Result<Self, TrainerError> {
+        let mut pixels = Vec::new();
+        let mut descriptors = Vec::new();
+        for (v, grid) in clip.half.iter().enumerate() {
+            let picked = sample_pixels(grid, MAX_MATCH_POINTS);
+            if picked.len() < 3 {
+                return Err(TrainerError::Data {
+                    reason: format!(
+                        "view {v} has {} pixels with valid depth, nearest-neighbour \
+                         matching needs at least 3",
+                        picked.len()
+                    ),
+                });
+            }
+            let index = Tensor::from_slice(&picked.iter().map(|&p| p as i64).collect::<Vec<_>>())
+                .to_device(flat.device());
+            descriptors.push(flat.get(v as i64).index_select(1, &index).transpose(0, 1));
+            pixels.push(picked);
+        }
+        Ok(Self {
+            pixels,
+            descriptors,
+        })
+    }
+
+    /// Cosine similarities `[N_i, N_j]` of the sampled pixels of views `i` and `j`.
+    fn similarity(&self, i: usize, j: usize) -> Tensor {
+        self.descriptors[i].matmul(&self.descriptors[j].transpose(0, 1))
+    }
+}
+
+fn points_of(grid: &PointGrid, pixels: &[usize], picks: &[i64]) -> Tensor {
+    let flat: Vec<f32> = picks
+        .iter()
+        .flat_map(|&k| grid.points[pixels[k as usize]].map(|c| c as f32))
+        .collect();
+    Tensor::from_slice(&flat).view([picks.len() as i64, 3])
+}
+
+/// The matches of pair `(i, j)` as a one-block [`PairMatch`] whose plan is the diagonal
+/// of the ratio weights, so its soft correspondences, confidence and registration loss
+/// are the weighted ones of the matches.
+fn as_pair_match(
+    clip: &PreparedClip,
+    views: &Views,
+    i: usize,
+    j: usize,
+    matches: &RatioMatches,
+) -> Result<PairMatch, TrainerError> {
+    let query = Vec::<i64>::try_from(&matches.query).map_err(TrainerError::torch("match rows"))?;
+    let target =
+        Vec::<i64>::try_from(&matches.target).map_err(TrainerError::torch("match columns"))?;
+    Ok(PairMatch {
+        i,
+        j,
+        plans: vec![matches.weights.diag(0)],
+        source: vec![points_of(&clip.half[i], &views.pixels[i], &query)],
+        target: vec![points_of(&clip.half[j], &views.pixels[j], &target)],
+    })
+}
+
+fn host_points(points: &Tensor) -> Result<Vec<Point3<f64>>, TrainerError> {
+    let flat = Vec::<f64>::try_from(points.to_kind(Kind::Double).contiguous().view([-1]))
+        .map_err(TrainerError::torch("points to host"))?;
+    Ok(flat
+        .chunks_exact(3)
+        .map(|c| Point3::new(c[0], c[1], c[2]))
+        .collect())
+}
+
+/// Weighted Procrustes on randomized subsets: [`PROCRUSTES_SUBSETS`] random halves of the
+/// matches are solved on the host, the one with the lowest weighted residual over all
+/// matches is solved again as a bridged [`KabschOp`] (gradient through its weights).
+/// `None` when no subset has a solution.
+pub fn randomized_procrustes(
+    tape: &mut Tape,
+    pair: &PairMatch,
+    rng: &mut ChaCha8Rng,
+) -> Result<Option<(Tensor, Tensor)>, TrainerError> {
+    let src_t = &pair.source[0];
+    let dst_t = &pair.target[0];
+    let weights_t = pair.plans[0].diagonal(0, 0, 1);
+    let src = host_points(src_t)?;
+    let dst = host_points(dst_t)?;
+    let weights = Vec::<f64>::try_from(weights_t.detach().to_kind(Kind::Double))
+        .map_err(TrainerError::torch("match weights to host"))?;
+    let n = src.len();
+    if n < 3 {
+        return Ok(None);
+    }
+    let size = (n / 2).max(3);
+    let total: f64 = weights.iter().sum::<f64>().max(1e-12);
+    let mut best: Option<(f64, Vec<usize>)> = None;
+    for _ in 0..PROCRUSTES_SUBSETS {
+        let subset = rand::seq::index::sample(rng, n, size).into_vec();
+        let pick = |v: &[Point3<f64>]| subset.iter().map(|&k| v[k]).collect::<Vec<_>>();
+        let w: Vec<f64> = subset.iter().map(|&k| weights[k]).collect();
+        let Ok(solution) = kabsch(&pick(&src), &pick(&dst), &w) else {
+            continue;
+        };
+        let residual: f64 = src
+            .iter()
+            .zip(&dst)
+            .zip(&weights)
+            .map(|((x, y), w)| w * (y - solution.pose.transform_point(x)).norm_squared())
+            .sum::<f64>()
+            / total;
+        if residual.is_finite() && best.as_ref().is_none_or(|(r, _)| residual < *r) {
+            best = Some((residual, subset));
+        }
+    }
+    let Some((_, subset)) = best else {
+        return Ok(None);
+    };
+    let index = Tensor::from_slice(&subset.iter().map(|&k| k as i64).collect::<Vec<_>>());
+    let out = tape.apply(
+        Box::new(KabschOp::default()),
+        &[
+            &src_t.index_select(0, &index),
+            &dst_t.index_select(0, &index),
+            &weights_t.index_select(0, &index),
+        ],
+    );
+    match out {
+        Ok(pose) => Ok(Some((pose[0].shallow_clone(), pose[1].shallow_clone()))),
+        Err(_) => Ok(None),
+    }
+}
+
+/// Ratio matches of every pair on the scores `score(i, j)`, with their randomized
+/// Procrustes estimates.
+fn match_and_estimate(
+    tape: &mut Tape,
+    clip: &PreparedClip,
+    views: &Views,
+    rng: &mut ChaCha8Rng,
+    mut score: impl FnMut(usize, usize) -> Result<Tensor, TrainerError>,
+) -> Result<Vec<(PairMatch, Tensor, Tensor)>, TrainerError> {
+    let mut out = Vec::new();
+    for (i, j) in all_pairs(clip.views()) {
+        let matches = ratio_top_k(&score(i, j)?, TOP_K)?;
+        let pair = as_pair_match(clip, views, i, j, &matches)?;
+        if let Some((r, t)) = randomized_procrustes(tape, &pair, rng)? {
+            out.push((pair, r, t));
+        }
+    }
+    Ok(out)
+}
+
+/// A loss with the camera-to-world and relative poses it was evaluated at.
+type Registered = (Tensor, Vec<Se3>, Vec<(usize, usize, Se3)>);
+
+/// Synchronizes the pair estimates and returns the mean registration loss of the
+/// matches under the synchronized poses (the pairwise ones without synchronization),
+/// the camera-to-world poses and the relative poses.
+fn synchronized_loss(
+    tape: &mut Tape,
+    views: usize,
+    estimates: &[(PairMatch, Tensor, Tensor)],
+) -> Result<Registered, TrainerError> {
+    let edges: Vec<Edge> = estimates
+        .iter()
+        .map(|(m, r, t)| Edge {
+            i: m.i,
+            j: m.j,
+            rotation: r.shallow_clone(),
+            translation: t.shallow_clone(),
+            confidence: m.confidence(),
+        })
+        .collect();
+    let synced = synchronize_edges(tape, views, &edges, None)?;
+    let mut loss = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
+    let mut pairwise = Vec::new();
+    for (m, r, t) in estimates {
+        let (r_ij, t_ij) = match &synced {
+            Some((rw, tw, _)) => pair_from_absolute(rw, tw, m.i, m.j),
+            None => (r.shallow_clone(), t.shallow_clone()),
+        };
+        loss += m.registration_loss(&r_ij, &t_ij);
+        pairwise.push((m.i, m.j, to_se3(&r_ij, &t_ij)?));
+    }
+    let loss = loss / estimates.len().max(1) as f64;
+    let poses_wc = match synced {
+        Some((_, _, host)) => host,
+        None => absolute_from_pairs(views, &pairwise),
+    };
+    let relative = relative_from_absolute(&poses_wc);
+    Ok((loss, poses_wc, relative))
+}
+
+/// The geometric cost `gamma / s^2` `[N_i, N_j]` of every sampled pixel pair of views
+/// `(i, j)` under `t_ij` (maps camera `i` into camera `j`).
+fn geometric_scores(
+    clip: &PreparedClip,
+    views: &Views,
+    i: usize,
+    j: usize,
+    t_ij: &Se3,
+    scale_px: f64,
+) -> Result<Tensor, TrainerError> {
+    let (gi, gj) = (&clip.half[i], &clip.half[j]);
+    let pixel = |g: &PointGrid, p: usize| Point2::new((p % g.width) as f64, (p / g.width) as f64);
+    let u_r: Vec<Point2<f64>> = views.pixels[i].iter().map(|&p| pixel(gi, p)).collect();
+    let u_s: Vec<Point2<f64>> = views.pixels[j].iter().map(|&p| pixel(gj, p)).collect();
+    let x_r: Vec<Point3<f64>> = views.pixels[i]
+        .iter()
+        .map(|&p| Point3::from(gi.points[p]))
+        .collect();
+    let cost = geometric_cost_matrix(
+        t_ij,
+        &gi.camera,
+        &gj.camera,
+        &u_r,
+        &u_s,
+        Some(&x_r),
+        &SampsonOptions::default(),
+    )
+    .map_err(|e| TrainerError::Kernel {
+        op: "geometric cost".into(),
+        reason: e.to_string(),
+    })?;
+    let scale = scale_px * scale_px;
+    // A non-finite cost (degenerate geometry) rules the candidate out.
+    let gamma: Vec<f32> = cost
+        .errors
+        .iter()
+        .map(|e| {
+            if e.is_finite() {
+                (e / scale) as f32
+            } else {
+                1e6
+            }
+        })
+        .collect();
+    Ok(Tensor::from_slice(&gamma).view([u_r.len() as i64, u_s.len() as i64]))
+}
+
+/// SyncMatch, SyncMatch+PE or SyncMatch+GC (by `config.method`) on a prepared clip.
+pub fn forward(
+    net: &FeatureNetwork,
+    config: &TrainConfig,
+    clip: &PreparedClip,
+    step: usize,
+    train: bool,
+    tape: &mut Tape,
+) -> Result<StepOutput, TrainerError> {
+    let method = config.method;
+    if !matches!(
+        method,
+        Method::SyncMatch | Method::SyncMatchPe | Method::SyncMatchGc
+    ) {
+        return Err(TrainerError::Config {
+            reason: format!(
+                "method {} is not a SyncMatch nearest-neighbour mode",
+                super::method_name(method)
+            ),
+        });
+    }
+    let mut times = StageTimes::default();
+    let views = clip.views();
+    let mut rng = ChaCha8Rng::seed_from_u64(config.optim.seed ^ step as u64);
+
+    let clock = Instant::now();
+    let backbone = net.extract(&clip.images, train)?;
+    let flat = plain_descriptors(net, clip, &backbone.features)?;
+    let sampled = Views::new(clip, &flat)?;
+    times.features += clock.elapsed().as_secs_f64();
+
+    let clock = Instant::now();
+    let mut estimates = match_and_estimate(tape, clip, &sampled, &mut rng, |i, j| {
+        Ok(sampled.similarity(i, j))
+    })?;
+    times.fine_matching += clock.elapsed().as_secs_f64();
+    if estimates.is_empty() {
+        return Err(TrainerError::Data {
+            reason: format!(
+                "{}: no frame pair has a Procrustes solution",
+                super::method_name(method)
+            ),
+        });
+    }
+
+    let (loss, poses_wc, relative) = match method {
+        Method::SyncMatchPe => {
+            let clock = Instant::now();
+            let out = pose_block(net, config, tape, views, &estimates)?;
+            times.pose_block += clock.elapsed().as_secs_f64();
+            out
+        }
+        Method::SyncMatchGc => {
+            let clock = Instant::now();
+            let (_, first_wc, _) = synchronized_loss(tape, views, &estimates)?;
+            times.pose_block += clock.elapsed().as_secs_f64();
+            let clock = Instant::now();
+            let scale = config.pipeline.geometric_scale_px;
+            let rematched =
+                match_and_estimate(tape, clip, &sampled, &mut rng, |i, j| {
+                    let t_ij = Se3::relative(&first_wc[i], &first_wc[j]);
+                    Ok(sampled.similarity(i, j)
+                        - geometric_scores(clip, &sampled, i, j, &t_ij, scale)?)
+                })?;
+            times.fine_matching += clock.elapsed().as_secs_f64();
+            if !rematched.is_empty() {
+                estimates = rematched;
+            }
+            let clock = Instant::now();
+            let out = synchronized_loss(tape, views, &estimates)?;
+            times.pose_block += clock.elapsed().as_secs_f64();
+            out
+        }
+        _ => {
+            let clock = Instant::now();
+            let out = synchronized_loss(tape, views, &estimates)?;
+            times.pose_block += clock.elapsed().as_secs_f64();
+            out
+        }
+    };
+    let registration_loss = loss.double_value(&[]);
+    Ok(StepOutput {
+        loss,
+        cycle_loss: 0.0,
+        registration_loss,
+        anchors: 0,
+        anchor_cycle_error: 0.0,
+        poses_wc,
+        relative,
+        times,
+    })
+}
+
+fn twist_tensor(xi: Twist) -> Tensor {
+    Tensor::from_slice(&xi.iter().map(|v| *v as f32).collect::<Vec<_>>()).view([1, 6])
+}
+
+/// The paper's pose block on fixed matches: per iteration and pair, the GRU reads the
+/// correspondences, the current pose and the Kabsch step and emits a twist that retracts
+/// the Kabsch pose; one synchronization step follows; the registration losses of the
+/// iterations are weighted by `decay^(T - 1 - t)`. The first poses are the host
+/// synchronization of the Procrustes estimates.
+fn pose_block(
+    net: &FeatureNetwork,
+    config: &TrainConfig,
+    tape: &mut Tape,
+    views: usize,
+    estimates: &[(PairMatch, Tensor, Tensor)],
+) -> Result<Registered, TrainerError> {
+    let pipe = &config.pipeline;
+    let gru = net.pose_gru();
+    let mut kabsch_host = Vec::with_capacity(estimates.len());
+    for (m, r, t) in estimates {
+        kabsch_host.push((m.i, m.j, to_se3(r, t)?));
+    }
+    let mut poses_wc = absolute_from_pairs(views, &kabsch_host);
+    let mut current: Vec<Se3> = estimates
+        .iter()
+        .map(|(m, ..)| Se3::relative(&poses_wc[m.i], &poses_wc[m.j]))
+        .collect();
+    let mut hidden: Vec<Tensor> = estimates.iter().map(|_| gru.initial_hidden(1)).collect();
+    let mut total = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
+    let iterations = pipe.inner_iterations.max(1);
+    for iteration in 0..iterations {
+        let mut moved = Vec::with_capacity(estimates.len());
+        for (p, (m, r, t)) in estimates.iter().enumerate() {
+            let (r_prev, t_prev) = from_se3(&current[p]);
+            let (src, dst, w) = m.expected();
+            let observation = PoseObservation {
+                source: &src.unsqueeze(0),
+                target: &dst.unsqueeze(0),
+                weights: &w.unsqueeze(0),
+                rotation: &r_prev.unsqueeze(0),
+                translation: &t_prev.unsqueeze(0),
+                current_twist: &twist_tensor(current[p].log()),
+                kabsch_delta: &twist_tensor(current[p].local(&kabsch_host[p].2)),
+            };
+            let update = gru.step(&hidden[p], &pose_input(&observation)?)?;
+            hidden[p] = update.hidden;
+            let twist = update.twist.squeeze_dim(0);
+            let out = tape.apply(Box::new(RetractOp::default()), &[r, t, &twist])?;
+            moved.push((out[0].shallow_clone(), out[1].shallow_clone()));
+        }
+        let edges: Vec<Edge> = estimates
+            .iter()
+            .zip(&moved)
+            .map(|((m, ..), (r, t))| Edge {
+                i: m.i,
+                j: m.j,
+                rotation: r.shallow_clone(),
+                translation: t.shallow_clone(),
+                confidence: m.confidence(),
+            })
+            .collect();
+        let synced = synchronize_edges(tape, views, &edges, Some(&poses_wc))?;
+        let mut loss = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
+        for (p, ((m, ..), (r, t))) in estimates.iter().zip(&moved).enumerate() {
+            let (r_ij, t_ij) = match &synced {
+                Some((rw, tw, _)) => pair_from_absolute(rw, tw, m.i, m.j),
+                None => (r.shallow_clone(), t.shallow_clone()),
+            };
+            loss += m.registration_loss(&r_ij, &t_ij);
+            if let Ok(pose) = to_se3(&r_ij, &t_ij) {
+                current[p] = pose;
+            }
+        }
+        let weight = sequence_weight(iteration, iterations, pipe.loss_decay);
+        total += loss * (weight / estimates.len() as f64);
+        poses_wc = match synced {
+            Some((_, _, host)) => host,
+            None => {
+                let pairs: Vec<(usize, usize, Se3)> = estimates
+                    .iter()
+                    .zip(&current)
+                    .map(|((m, ..), t)| (m.i, m.j, *t))
+                    .collect();
+                absolute_from_pairs(views, &pairs)
+            }
+        };
+    }
+    let relative = relative_from_absolute(&poses_wc);
+    Ok((total, poses_wc, relative))
+}
