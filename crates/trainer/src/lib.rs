@@ -9,6 +9,7 @@ pub mod error;
 pub mod kernels;
 pub mod losses;
 pub mod pipeline;
+pub mod register;
 pub mod train;
 
 pub use adam::Adam;

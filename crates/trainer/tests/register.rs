@@ -1,0 +1,80 @@
+//! The test-time registration path on rendered frames and on degenerate input.
+
+use anchorreg_network::{FeatureNetwork, NetworkConfig};
+use anchorreg_rgbd::RgbdFrame;
+use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
+use anchorreg_trainer::TrainerError;
+use anchorreg_trainer::register::{Registrar, RegistrarConfig};
+
+fn frames() -> (RgbdFrame, RgbdFrame) {
+    let settings = RenderSettings::square(128).unwrap();
+    let scene =
+        SyntheticSequence::generate(5, 12, &settings, &SequenceConfig::for_image(128, 128), None)
+            .unwrap();
+    (scene.frame(0).unwrap(), scene.frame(10).unwrap())
+}
+
+fn registrar() -> Registrar {
+    let net = FeatureNetwork::with_seed(&NetworkConfig::default(), tch::Device::Cpu, 0).unwrap();
+    Registrar::new(net, RegistrarConfig::default())
+}
+
+#[test]
+fn a_rendered_pair_gives_a_finite_pose_and_consistent_correspondences() {
+    let (source, target) = frames();
+    let result = registrar().register(&source, &target).unwrap();
+    let pose = result.t_ij.to_se3().unwrap();
+    assert!(pose.translation.iter().all(|v| v.is_finite()));
+    assert!((0.0..=1.0).contains(&result.confidence));
+    assert!(!result.correspondences.is_empty());
+    for pair in result.correspondences.windows(2) {
+        assert!(
+            pair[0].confidence >= pair[1].confidence,
+            "not sorted by confidence"
+        );
+    }
+    for c in &result.correspondences {
+        assert!(c.source_point[2] > 0.0 && c.target_point[2] > 0.0);
+        assert!(c.target_pixel.iter().all(|v| v.is_finite()));
+        assert!(c.source_pixel[0] >= -0.5 && c.source_pixel[0] <= f64::from(source.camera.width));
+    }
+}
+
+#[test]
+fn registering_a_frame_to_itself_recovers_the_identity() {
+    let (source, _) = frames();
+    let result = registrar().register(&source, &source).unwrap();
+    let pose = result.t_ij.to_se3().unwrap();
+    assert!(
+        pose.translation.norm() < 0.05,
+        "translation {}",
+        pose.translation.norm()
+    );
+    assert!(pose.rotation.log().norm().to_degrees() < 3.0);
+    assert!(result.inlier_fraction > 0.5);
+}
+
+#[test]
+fn a_frame_without_valid_depth_is_a_clear_error() {
+    let (source, mut target) = frames();
+    target.depth.iter_mut().for_each(|d| *d = 0.0);
+    match registrar().register(&source, &target) {
+        Err(TrainerError::Data { reason }) => {
+            assert!(reason.contains("no valid depth"), "{reason}")
+        }
+        other => panic!("expected a data error, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_blank_image_gives_a_finite_low_confidence_result_or_an_error() {
+    let (source, mut target) = frames();
+    target.color.iter_mut().for_each(|c| *c = 128);
+    match registrar().register(&source, &target) {
+        Ok(result) => {
+            assert!(result.confidence.is_finite() && result.confidence <= 1.0);
+            assert!(result.t_ij.to_se3().is_ok());
+        }
+        Err(e) => assert!(!e.to_string().is_empty()),
+    }
+}
