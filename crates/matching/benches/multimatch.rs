@@ -14,7 +14,7 @@ mod synthetic;
 use std::hint::black_box;
 
 use anchorreg_matching::multimatch::{
-    DensePairwise, MultiMatchOptions, Sparsify, multi_match, multi_match_dense,
+    DensePairwise, MultiMatchOptions, SparseBlock, Sparsify, multi_match, multi_match_dense,
 };
 use criterion::{Criterion, criterion_group, criterion_main};
 use synthetic::{Synthetic, SyntheticSpec};
@@ -64,6 +64,22 @@ fn bench(c: &mut Criterion) {
             values: v,
         })
         .collect();
+    // The sparsification alone, and the pipeline on the already sparse input.
+    group.bench_function("sparsify_15x1024x1024", |b| {
+        b.iter(|| {
+            views
+                .iter()
+                .map(|v| {
+                    let (m, n) = (s.frame_sizes[v.i], s.frame_sizes[v.j]);
+                    SparseBlock::from_dense(black_box(v.values), m, n, Sparsify::default()).unwrap()
+                })
+                .collect::<Vec<_>>()
+        })
+    });
+    let opts = MultiMatchOptions::new(64);
+    group.bench_function(format!("6x{}_d64_sparse", s.frame_sizes[0]), |b| {
+        b.iter(|| multi_match(black_box(&s.frame_sizes), black_box(&s.pairs), &opts).unwrap())
+    });
     for d in [64, 256] {
         let opts = MultiMatchOptions::new(d);
         group.bench_function(format!("6x{}_d{d}_dense", s.frame_sizes[0]), |b| {
