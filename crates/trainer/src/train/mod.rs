@@ -1,1 +1,25 @@
-//! The training loop (being written).
+//! The training loop of the paper's method.
+//!
+//! - [`data`]: training clips (rendered synthetic scenes or a dataset directory) in a
+//!   seeded order that depends on the step counter only, and held-out validation clips;
+//! - [`step`]: one step (forward, backward, NaN/inf guard, gradient clipping, Adam);
+//! - [`checkpoint`]: exact, atomic checkpoints (network, Adam, step counter);
+//! - [`validate`]: pose errors on held-out clips beside the identity pose;
+//! - [`log`]: JSON-lines metrics; [`plot`]: the PNG loss curves;
+//! - [`run`]: a whole run in a run directory (progress bar, validation and checkpoints
+//!   every K steps, the stop file).
+
+pub mod checkpoint;
+pub mod data;
+pub mod log;
+pub mod plot;
+pub mod run;
+pub mod step;
+pub mod validate;
+
+pub use checkpoint::TrainState;
+pub use data::ClipSource;
+pub use log::{StepRecord, StepSeconds};
+pub use run::{RunSummary, STOP_FILE, TrainRunOptions, run};
+pub use step::Trainer;
+pub use validate::{ErrorStats, ValidationRecord, validate};

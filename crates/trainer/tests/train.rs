@@ -1,0 +1,339 @@
+//! The training loop on tiny rendered clips: the loss falls, a resumed run takes the same
+//! next step, non-finite steps are skipped and never checkpointed, runs stop on request,
+//! and the binary trains end to end.
+
+use std::path::{Path, PathBuf};
+
+use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
+use anchorreg_trainer::pipeline::clip::PreparedClip;
+use anchorreg_trainer::pipeline::forward;
+use anchorreg_trainer::train::checkpoint;
+use anchorreg_trainer::train::log::read_steps;
+use anchorreg_trainer::train::{ClipSource, TrainRunOptions, Trainer, run};
+use anchorreg_trainer::{Tape, TrainConfig, TrainerError};
+use tch::{Device, Tensor};
+
+fn tiny_config() -> TrainConfig {
+    let mut config = TrainConfig::cpu();
+    config.data.image_size = 64;
+    config.data.views = 3;
+    config.data.frame_gap = 8;
+    config.data.synthetic_scenes = 2;
+    config.data.synthetic_frames = 20;
+    config.data.synthetic_dir = "/nonexistent/anchorreg-test-synthetic".into();
+    config.pipeline.anchor_warmup_steps = 0;
+    config.pipeline.inner_iterations = 2;
+    config.pipeline.coarse_sinkhorn_iterations = 20;
+    config.pipeline.fine_sinkhorn_iterations = 10;
+    config.pipeline.max_anchors = 12;
+    config.pipeline.universe_size = 32;
+    config.optim.steps = 2;
+    config.optim.validate_every = 1;
+    config.optim.checkpoint_every = 1;
+    config
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("anchorreg-train-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn fixed_clip(config: &TrainConfig) -> PreparedClip {
+    let size = 2 * config.data.image_size;
+    let settings = RenderSettings::square(size).unwrap();
+    let sequence = SyntheticSequence::generate(
+        3,
+        30,
+        &settings,
+        &SequenceConfig::for_image(size, size),
+        None,
+    )
+    .unwrap();
+    let clip = sequence.clip(&[0, 10, 20]).unwrap();
+    PreparedClip::new(
+        &clip,
+        config.data.image_size,
+        config.data.max_depth,
+        Device::Cpu,
+    )
+    .unwrap()
+}
+
+fn snapshot(trainer: &Trainer) -> Vec<Tensor> {
+    trainer.parameters().iter().map(|(_, t)| t.copy()).collect()
+}
+
+fn same(a: &[Tensor], b: &[Tensor]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.equal(y))
+}
+
+mod steps {
+    use super::*;
+
+    /// The loss of `trainer`'s network on `clip` at a fixed seed and step.
+    fn loss_on(trainer: &Trainer, clip: &PreparedClip) -> f64 {
+        tch::manual_seed(7);
+        let mut tape = Tape::new();
+        let out = tch::no_grad(|| {
+            forward(
+                trainer.network(),
+                trainer.config(),
+                clip,
+                0,
+                true,
+                &mut tape,
+            )
+            .unwrap()
+        });
+        out.loss.double_value(&[])
+    }
+
+    #[test]
+    fn a_few_steps_on_a_fixed_clip_reduce_the_loss() {
+        let mut config = tiny_config();
+        config.pipeline.cycle_probes = 0;
+        config.optim.learning_rate = 1e-3;
+        let clip = fixed_clip(&config);
+        let mut trainer = Trainer::new(&config, Device::Cpu).unwrap();
+        let before = loss_on(&trainer, &clip);
+        for _ in 0..5 {
+            let record = trainer.train_step(&clip).unwrap();
+            assert!(record.skipped.is_none(), "{:?}", record.skipped);
+            assert!(record.grad_norm.is_some_and(|n| n > 0.0));
+        }
+        let after = loss_on(&trainer, &clip);
+        assert!(after < before, "loss {before} -> {after}");
+        assert_eq!(trainer.step(), 5);
+    }
+
+    #[test]
+    fn gradients_are_clipped_to_the_configured_norm() {
+        let mut config = tiny_config();
+        config.optim.grad_clip = 1e-6;
+        let clip = fixed_clip(&config);
+        let mut trainer = Trainer::new(&config, Device::Cpu).unwrap();
+        let record = trainer.train_step(&clip).unwrap();
+        assert!(record.clipped, "norm {:?}", record.grad_norm);
+    }
+}
+
+mod resume {
+    use super::*;
+
+    #[test]
+    fn a_resumed_run_takes_the_same_next_step_as_an_uninterrupted_one() {
+        let dir = scratch("resume");
+        let config = tiny_config();
+        let mut source = ClipSource::from_config(&config).unwrap();
+        let mut clip_of = |step: usize| {
+            let (_, clip) = source.clip(step).unwrap();
+            PreparedClip::new(&clip, 64, config.data.max_depth, Device::Cpu).unwrap()
+        };
+        let clips: Vec<PreparedClip> = (0..3).map(&mut clip_of).collect();
+
+        let mut uninterrupted = Trainer::new(&config, Device::Cpu).unwrap();
+        for clip in &clips[..2] {
+            uninterrupted.train_step(clip).unwrap();
+        }
+        let saved = uninterrupted.save_checkpoint(&dir).unwrap();
+        let next = uninterrupted.train_step(&clips[2]).unwrap();
+        assert!(next.skipped.is_none());
+
+        let latest = checkpoint::latest(&dir).unwrap().unwrap();
+        assert_eq!(latest, saved);
+        let mut resumed = Trainer::from_checkpoint(&latest, &config, Device::Cpu).unwrap();
+        assert_eq!(resumed.step(), 2);
+        let again = resumed.train_step(&clips[2]).unwrap();
+        assert_eq!(again.loss, next.loss);
+        assert_eq!(again.grad_norm, next.grad_norm);
+        assert!(same(&snapshot(&resumed), &snapshot(&uninterrupted)));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_clip_order_depends_on_the_seed_and_the_step_only() {
+        let config = tiny_config();
+        let mut a = ClipSource::from_config(&config).unwrap();
+        let mut b = ClipSource::from_config(&config).unwrap();
+        let n = a.clips_per_epoch().unwrap();
+        assert_eq!(n, 2 * (20 - 17 + 1));
+        let first: Vec<_> = (0..2 * n).map(|s| a.clip_ref(s).unwrap()).collect();
+        let reversed: Vec<_> = (0..2 * n).rev().map(|s| b.clip_ref(s).unwrap()).collect();
+        assert!(first.iter().eq(reversed.iter().rev()));
+        assert_ne!(first[..n], first[n..], "epochs are reshuffled");
+        let mut other = config.clone();
+        other.optim.seed = 1;
+        let mut c = ClipSource::from_config(&other).unwrap();
+        let shuffled: Vec<_> = (0..n).map(|s| c.clip_ref(s).unwrap()).collect();
+        assert_ne!(first[..n], shuffled[..]);
+    }
+
+    #[test]
+    fn a_checkpoint_of_another_configuration_is_refused_naming_the_field() {
+        let dir = scratch("mismatch");
+        let config = tiny_config();
+        let trainer = Trainer::new(&config, Device::Cpu).unwrap();
+        let saved = trainer.save_checkpoint(&dir).unwrap();
+        let mut other = config.clone();
+        other.pipeline.window = 7;
+        let err = Trainer::from_checkpoint(&saved, &other, Device::Cpu)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("pipeline.window"), "{err}");
+        // Only the step budget may change on resume.
+        other = config.clone();
+        other.optim.steps = 99;
+        assert!(Trainer::from_checkpoint(&saved, &other, Device::Cpu).is_ok());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+mod non_finite {
+    use super::*;
+
+    fn all_finite(path: &Path) -> bool {
+        Tensor::read_safetensors(path)
+            .unwrap()
+            .iter()
+            .all(|(_, t)| t.isfinite().all().int64_value(&[]) == 1)
+    }
+
+    #[test]
+    fn a_step_with_a_nan_gradient_is_skipped_and_changes_nothing() {
+        let dir = scratch("nan");
+        let config = tiny_config();
+        let clip = fixed_clip(&config);
+        let mut trainer = Trainer::new(&config, Device::Cpu).unwrap();
+        let before = snapshot(&trainer);
+        let record = trainer
+            .train_step_with(&clip, |grads| {
+                let _ = grads[0].fill_(f64::NAN);
+            })
+            .unwrap();
+        let why = record.skipped.expect("the step is skipped");
+        assert!(why.contains("gradient"), "{why}");
+        assert!(record.grad_norm.is_none());
+        assert!(same(&before, &snapshot(&trainer)));
+        assert_eq!((trainer.step(), trainer.skipped()), (1, 1));
+
+        // The next, healthy step trains as usual, and its checkpoint is finite.
+        let record = trainer.train_step(&clip).unwrap();
+        assert!(record.skipped.is_none());
+        let saved = trainer.save_checkpoint(&dir).unwrap();
+        assert!(all_finite(&saved.join("network.safetensors")));
+        assert!(all_finite(&saved.join("adam.safetensors")));
+        let state = checkpoint::read_state(&saved).unwrap();
+        assert_eq!((state.step, state.skipped), (2, 1));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_non_finite_parameter_is_never_written_into_a_checkpoint() {
+        let dir = scratch("nan-checkpoint");
+        let config = tiny_config();
+        let trainer = Trainer::new(&config, Device::Cpu).unwrap();
+        trainer.save_checkpoint(&dir).unwrap();
+        tch::no_grad(|| {
+            let _ = trainer.parameters()[3]
+                .1
+                .shallow_clone()
+                .fill_(f64::INFINITY);
+        });
+        let err = trainer.save_checkpoint(&dir).unwrap_err();
+        assert!(matches!(err, TrainerError::NonFinite { .. }), "{err}");
+        // `latest` still names the healthy checkpoint.
+        let latest = checkpoint::latest(&dir).unwrap().unwrap();
+        assert!(all_finite(&latest.join("network.safetensors")));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+mod runs {
+    use super::*;
+
+    #[test]
+    fn a_stop_file_ends_the_run_with_a_checkpoint_and_is_removed() {
+        let dir = scratch("stop");
+        let config = tiny_config();
+        std::fs::write(dir.join("STOP"), "").unwrap();
+        let options = TrainRunOptions {
+            validation_clips: 0,
+            ..TrainRunOptions::default()
+        };
+        let summary = run(&config, &dir, &options).unwrap();
+        assert!(summary.stopped);
+        assert_eq!(summary.end_step, 0);
+        assert!(!dir.join("STOP").exists());
+        assert!(summary.checkpoint.join("state.json").exists());
+        // The directory now holds a run: a fresh start there is refused.
+        let err = run(&config, &dir, &options).unwrap_err().to_string();
+        assert!(err.contains("resume"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn train(args: &[&str]) -> std::process::Output {
+        std::process::Command::new(env!("CARGO_BIN_EXE_anchorreg-train"))
+            .args(args)
+            .output()
+            .unwrap()
+    }
+
+    #[test]
+    fn the_binary_trains_two_steps_and_resumes() {
+        let dir = scratch("binary");
+        let config_path = dir.join("tiny.toml");
+        std::fs::write(&config_path, tiny_config().to_toml()).unwrap();
+        let out = dir.join("run");
+        let (c, o) = (config_path.to_str().unwrap(), out.to_str().unwrap());
+        let common = [
+            "--config",
+            c,
+            "--out",
+            o,
+            "--validation-clips",
+            "2",
+            "--no-progress",
+        ];
+        let first = train(&[&common[..], &["--steps", "2"]].concat());
+        assert!(
+            first.status.success(),
+            "{}",
+            String::from_utf8_lossy(&first.stderr)
+        );
+        let steps = read_steps(&out.join("steps.jsonl")).unwrap();
+        assert_eq!(steps.iter().map(|r| r.step).collect::<Vec<_>>(), [0, 1]);
+        assert!(
+            steps
+                .iter()
+                .all(|r| r.loss.is_some() && r.seconds.total > 0.0)
+        );
+        let validation = std::fs::read_to_string(out.join("validation.jsonl")).unwrap();
+        assert_eq!(validation.lines().count(), 2);
+        assert!(validation.contains("rotation_median_deg"));
+        let plot = image::open(out.join("loss.png")).unwrap();
+        assert!(plot.width() > 100);
+        let latest = checkpoint::latest(&out).unwrap().unwrap();
+        assert!(latest.ends_with("step-00000002"));
+
+        let resumed = train(&[&common[..], &["--steps", "3", "--resume"]].concat());
+        assert!(
+            resumed.status.success(),
+            "{}",
+            String::from_utf8_lossy(&resumed.stderr)
+        );
+        let steps = read_steps(&out.join("steps.jsonl")).unwrap();
+        assert_eq!(steps.iter().map(|r| r.step).collect::<Vec<_>>(), [0, 1, 2]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_missing_config_file_is_a_clear_error() {
+        let output = train(&["--config", "/nonexistent/anchorreg.toml", "--out", "/tmp/x"]);
+        assert!(!output.status.success());
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains("/nonexistent/anchorreg.toml"), "{stderr}");
+    }
+}
