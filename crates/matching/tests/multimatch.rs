@@ -215,6 +215,12 @@ fn bad_input_is_rejected() {
         multi_match(&[2, 2], &[pair(0, 1, &nan)], &o),
         Err(MatchingError::NonFinite { .. })
     ));
+    let mut broken = block.clone();
+    broken.row_ptr = vec![0, 1, 0];
+    assert!(matches!(
+        multi_match(&[2, 2], &[pair(0, 1, &broken)], &o),
+        Err(MatchingError::ShapeMismatch { .. })
+    ));
     let mut neg = block.clone();
     neg.values[0] = -1.0;
     assert!(matches!(

@@ -301,10 +301,17 @@ fn validate(
             || b.row_ptr.len() != mi + 1
             || b.row_ptr.last() != Some(&b.values.len())
             || b.col_idx.len() != b.values.len()
+            || b.row_ptr.first() != Some(&0)
+            || b.row_ptr.windows(2).any(|w| w[0] > w[1])
+            || (0..mi).any(|r| {
+                b.col_idx[b.row_ptr[r]..b.row_ptr[r + 1]]
+                    .windows(2)
+                    .any(|c| c[0] >= c[1])
+            })
         {
             return Err(MatchingError::ShapeMismatch {
                 what: "pairwise matching block",
-                expected: format!("{mi} x {mj} CSR"),
+                expected: format!("{mi} x {mj} CSR, sorted unique columns per row"),
                 got: format!("{} x {} with {} entries", b.rows, b.cols, b.values.len()),
             });
         }
