@@ -47,6 +47,12 @@ enum Command {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Evaluate registration on a sequence (`anchorreg-eval`, release build).
+    Eval {
+        /// Arguments of `anchorreg-eval` (e.g. `--dataset DIR --gap 20 --sliding`).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Render synthetic RGB-D scenes in the 3DMatch layout.
     Render {
         /// Arguments of `anchorreg-render` (e.g. `--scenes 4 --frames 100 --out DIR`).
@@ -81,6 +87,7 @@ fn main() -> Result<()> {
             criterion_args,
         } => tasks::bench(&which, &criterion_args),
         Command::Render { args } => tasks::render(&args),
+        Command::Eval { args } => tasks::run_trainer_binary("anchorreg-eval", &args),
         Command::Train { args } => tasks::run_trainer_binary("anchorreg-train", &args),
     }
 }

@@ -6,6 +6,7 @@ pub mod baselines;
 pub mod bridge;
 pub mod config;
 pub mod error;
+pub mod eval;
 pub mod kernels;
 pub mod losses;
 pub mod pipeline;
