@@ -216,7 +216,7 @@ fn accuracy_cells(summary: &anchorreg_geometry::metrics::ErrorSummary) -> String
         .iter()
         .map(|a| format!("{:.1}", a.percent))
         .collect::<Vec<_>>()
-        .join(" | ")
+        .join(" / ")
 }
 
 /// The registration and correspondence tables in Markdown, one row per summary.
