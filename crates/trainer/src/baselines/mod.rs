@@ -30,7 +30,9 @@ pub const MAX_MATCH_POINTS: usize = 1024;
 /// Matches kept per pair after the ratio test (the highest weights).
 pub const TOP_K: usize = 256;
 /// Random subsets tried by the randomized weighted Procrustes.
-pub const PROCRUSTES_SUBSETS: usize = 10;
+pub const PROCRUSTES_SUBSETS: usize = 32;
+/// Matches per random subset of the randomized weighted Procrustes.
+pub const PROCRUSTES_SUBSET_SIZE: usize = 8;
 /// Metres by which a ground-truth anchor's moved point may miss the measured point it
 /// lands on (3D distance).
 pub const GT_DEPTH_TOLERANCE: f64 = 0.05;

@@ -4,7 +4,8 @@
 //!   1/2 resolution, distance embedding off), nearest neighbours between every pair of
 //!   views by cosine similarity with Lowe-ratio weights `w = 1 - d_1 / d_2`, the top-K
 //!   per pair, weighted Procrustes on randomized subsets (the subset whose solution has
-//!   the lowest weighted residual over all matches wins, no inlier threshold),
+//!   the lowest weighted median residual over all matches wins, no inlier threshold;
+//!   the better half of the matches under it gives the differentiable fit),
 //!   transformation synchronization, and the weighted registration loss of the matches
 //!   under the synchronized poses.
 //! - **SyncMatch+PE**: the same matches; the paper's pose block (Kabsch, GRU update with
@@ -26,8 +27,8 @@ use tch::{Kind, Tensor};
 
 use super::ratio::{RatioMatches, ratio_top_k};
 use super::{
-    Edge, MAX_MATCH_POINTS, PROCRUSTES_SUBSETS, TOP_K, absolute_from_pairs, all_pairs,
-    pair_from_absolute, relative_from_absolute, synchronize_edges,
+    Edge, MAX_MATCH_POINTS, PROCRUSTES_SUBSET_SIZE, PROCRUSTES_SUBSETS, TOP_K, absolute_from_pairs,
+    all_pairs, pair_from_absolute, relative_from_absolute, synchronize_edges,
 };
 use crate::TrainerError;
 use crate::bridge::Tape;
@@ -142,12 +143,13 @@ fn as_pair_match(
     let query = Vec::<i64>::try_from(&matches.query).map_err(TrainerError::torch("match rows"))?;
     let target =
         Vec::<i64>::try_from(&matches.target).map_err(TrainerError::torch("match columns"))?;
+    let device = matches.weights.device();
     Ok(PairMatch {
         i,
         j,
         plans: vec![matches.weights.diag(0)],
-        source: vec![points_of(&clip.half[i], &views.pixels[i], &query)],
-        target: vec![points_of(&clip.half[j], &views.pixels[j], &target)],
+        source: vec![points_of(&clip.half[i], &views.pixels[i], &query).to_device(device)],
+        target: vec![points_of(&clip.half[j], &views.pixels[j], &target).to_device(device)],
     })
 }
 
@@ -160,10 +162,29 @@ fn host_points(points: &Tensor) -> Result<Vec<Point3<f64>>, TrainerError> {
         .collect())
 }
 
-/// Weighted Procrustes on randomized subsets: [`PROCRUSTES_SUBSETS`] random halves of the
-/// matches are solved on the host, the one with the lowest weighted residual over all
-/// matches is solved again as a bridged [`KabschOp`] (gradient through its weights).
-/// `None` when no subset has a solution.
+/// The weighted median of `values`: the smallest value whose cumulative weight (in
+/// ascending order) reaches half the total.
+fn weighted_median(values: &[f64], weights: &[f64]) -> f64 {
+    let mut order: Vec<usize> = (0..values.len()).collect();
+    order.sort_by(|&a, &b| values[a].total_cmp(&values[b]));
+    let half = 0.5 * weights.iter().sum::<f64>();
+    let mut acc = 0.0;
+    for &k in &order {
+        acc += weights[k];
+        if acc >= half {
+            return values[k];
+        }
+    }
+    order.last().map_or(f64::INFINITY, |&k| values[k])
+}
+
+/// Weighted Procrustes on randomized subsets, without an inlier threshold:
+/// [`PROCRUSTES_SUBSETS`] random subsets of [`PROCRUSTES_SUBSET_SIZE`] matches are solved
+/// on the host; the solution with the lowest weighted median of the squared residuals
+/// over all matches wins (least median of squares: a weighted mean would prefer the
+/// least-squares fit of the outliers); the matches at or below that median are solved
+/// again as a bridged [`KabschOp`], so the gradient reaches their ratio weights. `None`
+/// when no subset has a solution.
 pub fn randomized_procrustes(
     tape: &mut Tape,
     pair: &PairMatch,
@@ -177,12 +198,11 @@ pub fn randomized_procrustes(
     let weights = Vec::<f64>::try_from(weights_t.detach().to_kind(Kind::Double))
         .map_err(TrainerError::torch("match weights to host"))?;
     let n = src.len();
-    if n < 3 {
+    if n < 3 || weights.iter().all(|w| *w <= 0.0) {
         return Ok(None);
     }
-    let size = (n / 2).max(3);
-    let total: f64 = weights.iter().sum::<f64>().max(1e-12);
-    let mut best: Option<(f64, Vec<usize>)> = None;
+    let size = PROCRUSTES_SUBSET_SIZE.clamp(3, n);
+    let mut best: Option<(f64, Vec<f64>)> = None;
     for _ in 0..PROCRUSTES_SUBSETS {
         let subset = rand::seq::index::sample(rng, n, size).into_vec();
         let pick = |v: &[Point3<f64>]| subset.iter().map(|&k| v[k]).collect::<Vec<_>>();
@@ -190,21 +210,27 @@ pub fn randomized_procrustes(
         let Ok(solution) = kabsch(&pick(&src), &pick(&dst), &w) else {
             continue;
         };
-        let residual: f64 = src
+        let residuals: Vec<f64> = src
             .iter()
             .zip(&dst)
-            .zip(&weights)
-            .map(|((x, y), w)| w * (y - solution.pose.transform_point(x)).norm_squared())
-            .sum::<f64>()
-            / total;
-        if residual.is_finite() && best.as_ref().is_none_or(|(r, _)| residual < *r) {
-            best = Some((residual, subset));
+            .map(|(x, y)| (y - solution.pose.transform_point(x)).norm_squared())
+            .collect();
+        let median = weighted_median(&residuals, &weights);
+        if median.is_finite() && best.as_ref().is_none_or(|(m, _)| median < *m) {
+            best = Some((median, residuals));
         }
     }
-    let Some((_, subset)) = best else {
+    let Some((median, residuals)) = best else {
         return Ok(None);
     };
-    let index = Tensor::from_slice(&subset.iter().map(|&k| k as i64).collect::<Vec<_>>());
+    let kept: Vec<i64> = (0..n)
+        .filter(|&k| residuals[k] <= median && weights[k] > 0.0)
+        .map(|k| k as i64)
+        .collect();
+    if kept.len() < 3 {
+        return Ok(None);
+    }
+    let index = Tensor::from_slice(&kept).to_device(src_t.device());
     let out = tape.apply(
         Box::new(KabschOp::default()),
         &[
@@ -261,7 +287,10 @@ fn synchronized_loss(
         })
         .collect();
     let synced = synchronize_edges(tape, views, &edges, None)?;
-    let mut loss = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
+    let device = estimates
+        .first()
+        .map_or(tch::Device::Cpu, |(_, r, _)| r.device());
+    let mut loss = Tensor::zeros([], (Kind::Float, device));
     let mut pairwise = Vec::new();
     for (m, r, t) in estimates {
         let (r_ij, t_ij) = match &synced {
@@ -324,7 +353,9 @@ fn geometric_scores(
             }
         })
         .collect();
-    Ok(Tensor::from_slice(&gamma).view([u_r.len() as i64, u_s.len() as i64]))
+    Ok(Tensor::from_slice(&gamma)
+        .view([u_r.len() as i64, u_s.len() as i64])
+        .to_device(views.descriptors[i].device()))
 }
 
 /// SyncMatch, SyncMatch+PE or SyncMatch+GC (by `config.method`) on a prepared clip.
@@ -448,7 +479,7 @@ fn pose_block(
         .map(|(m, ..)| Se3::relative(&poses_wc[m.i], &poses_wc[m.j]))
         .collect();
     let mut hidden: Vec<Tensor> = estimates.iter().map(|_| gru.initial_hidden(1)).collect();
-    let mut total = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
+    let mut total = Tensor::zeros([], (Kind::Float, net.device()));
     let iterations = pipe.inner_iterations.max(1);
     for iteration in 0..iterations {
         let mut moved = Vec::with_capacity(estimates.len());
@@ -482,7 +513,7 @@ fn pose_block(
             })
             .collect();
         let synced = synchronize_edges(tape, views, &edges, Some(&poses_wc))?;
-        let mut loss = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
+        let mut loss = Tensor::zeros([], (Kind::Float, net.device()));
         for (p, ((m, ..), (r, t))) in estimates.iter().zip(&moved).enumerate() {
             let (r_ij, t_ij) = match &synced {
                 Some((rw, tw, _)) => pair_from_absolute(rw, tw, m.i, m.j),
@@ -509,4 +540,114 @@ fn pose_block(
     }
     let relative = relative_from_absolute(&poses_wc);
     Ok((total, poses_wc, relative))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use anchorreg_geometry::So3;
+    use nalgebra::Vector3;
+    use rand::Rng;
+
+    fn pair_of(src: &[Point3<f64>], dst: &[Point3<f64>]) -> PairMatch {
+        let flat = |p: &[Point3<f64>]| {
+            let v: Vec<f32> = p
+                .iter()
+                .flat_map(|x| [x.x as f32, x.y as f32, x.z as f32])
+                .collect();
+            Tensor::from_slice(&v).view([p.len() as i64, 3])
+        };
+        PairMatch {
+            i: 0,
+            j: 1,
+            plans: vec![Tensor::ones([src.len() as i64], (Kind::Float, tch::Device::Cpu)).diag(0)],
+            source: vec![flat(src)],
+            target: vec![flat(dst)],
+        }
+    }
+
+    fn pose_error(r: &Tensor, t: &Tensor, truth: &Se3) -> f64 {
+        let est = to_se3(r, t).unwrap();
+        est.local(truth).norm()
+    }
+
+    #[test]
+    fn randomized_procrustes_beats_plain_kabsch_under_outliers() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let truth = Se3::new(
+            So3::exp(&Vector3::new(0.1, -0.2, 0.05)),
+            Vector3::new(0.3, -0.1, 0.2),
+        );
+        let src: Vec<Point3<f64>> = (0..60)
+            .map(|_| {
+                Point3::new(
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(1.0..3.0),
+                )
+            })
+            .collect();
+        let dst: Vec<Point3<f64>> = src
+            .iter()
+            .enumerate()
+            .map(|(k, x)| {
+                let y = truth.transform_point(x);
+                if k % 5 == 0 {
+                    y + Vector3::new(rng.random_range(-1.0..1.0), 1.5, -1.0)
+                } else {
+                    y
+                }
+            })
+            .collect();
+        let pair = pair_of(&src, &dst);
+        let mut tape = Tape::new();
+        let (r, t) = randomized_procrustes(&mut tape, &pair, &mut rng)
+            .unwrap()
+            .unwrap();
+        let plain = kabsch(&src, &dst, &vec![1.0; src.len()]).unwrap().pose;
+        let plain_error = plain.local(&truth).norm();
+        let ours = pose_error(&r, &t, &truth);
+        // The plain fit is pulled by the outliers; the inlier half fits the truth.
+        assert!(plain_error > 0.1, "plain {plain_error}");
+        assert!(ours < 1e-3, "{ours} vs plain {plain_error}");
+    }
+
+    #[test]
+    fn randomized_procrustes_is_exact_without_outliers() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let truth = Se3::new(
+            So3::exp(&Vector3::new(-0.3, 0.1, 0.2)),
+            Vector3::new(-0.2, 0.4, 0.1),
+        );
+        let src: Vec<Point3<f64>> = (0..20)
+            .map(|_| Point3::new(rng.random(), rng.random(), rng.random::<f64>() + 1.0))
+            .collect();
+        let dst: Vec<Point3<f64>> = src.iter().map(|x| truth.transform_point(x)).collect();
+        let mut tape = Tape::new();
+        let (r, t) = randomized_procrustes(&mut tape, &pair_of(&src, &dst), &mut rng)
+            .unwrap()
+            .unwrap();
+        assert!(pose_error(&r, &t, &truth) < 1e-4);
+    }
+
+    #[test]
+    fn sampled_pixels_are_valid_and_bounded() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let (width, height) = (40, 30);
+        let valid: Vec<bool> = (0..width * height).map(|_| rng.random_bool(0.7)).collect();
+        let grid = PointGrid {
+            width,
+            height,
+            camera: anchorreg_geometry::PinholeCamera::new(30.0, 30.0, 20.0, 15.0, 40, 30).unwrap(),
+            points: vec![[0.0, 0.0, 1.0]; width * height],
+            valid: valid.clone(),
+        };
+        for max in [1, 50, 300, 10_000] {
+            let picked = sample_pixels(&grid, max);
+            assert!(picked.len() <= max, "{} > {max}", picked.len());
+            assert!(picked.iter().all(|&p| valid[p]));
+        }
+        let all = sample_pixels(&grid, 10_000);
+        assert_eq!(all.len(), valid.iter().filter(|v| **v).count());
+    }
 }
