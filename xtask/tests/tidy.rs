@@ -77,8 +77,10 @@ fn every_crate_root_and_module_has_module_docs() {
     for file in files {
         let text = fs::read_to_string(&file).unwrap();
         let first = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("");
+        // Bodies pulled in with `include!` cannot carry inner docs; they say so in a comment.
+        let included_body = file.to_string_lossy().ends_with("_body.rs") && first.starts_with("//");
         assert!(
-            first.starts_with("//!") || first.starts_with("#!["),
+            first.starts_with("//!") || first.starts_with("#![") || included_body,
             "{} does not start with a //! module doc",
             file.display()
         );

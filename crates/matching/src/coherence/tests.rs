@@ -1,3 +1,5 @@
+//! Seeded tests of the spatial-coherence cost and its VJP.
+
 use approx::assert_relative_eq;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,3 +1,5 @@
+//! Seeded tests of the multi-matching pipeline.
+
 use approx::assert_relative_eq;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,3 +1,6 @@
+// The body of the shared synthetic multi-matching generator, included by
+// `tests/common/synthetic.rs` and the multimatch bench (so it has no module docs of its own).
+
 use anchorreg_matching::multimatch::{PairwiseMatching, SparseBlock};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
