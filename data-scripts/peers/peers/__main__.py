@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import data, metrics
+from .tables import tables
 from .methods import METHODS, PeerFailure
 
 
@@ -104,69 +105,44 @@ def run(args) -> dict:
             rot, trans = metrics.pose_errors(pose, t_gt)
             corr = None
             if est is not None and est.src is not None and len(est.src) > 0:
+                # 2D errors in the target's original camera, as the project's evaluation.
                 corr = metrics.correspondence_errors(
-                    est.src, est.dst, est.conf, t_gt, fj.K, args.top_k)
+                    est.src, est.dst, est.conf, t_gt, fj.K_orig, args.top_k)
             records[m].append({
+                "i": i, "j": j,
+                "error": {"rotation_deg": rot, "translation_cm": trans},
+                "chamfer_m": metrics.aligned_chamfer_m(fi.cloud_orig, fj.cloud_orig, pose),
+                "correspondences": corr,
+                "confidence": est.confidence if est is not None else 0.0,
+                "seconds": seconds,
+                "failed": failed, "reason": reason,
                 "frame_i": seq.frames[i].frame_id, "frame_j": seq.frames[j].frame_id,
                 "name_i": fi.name, "name_j": fj.name,
-                "failed": failed, "reason": reason,
-                "rotation_deg": rot, "translation_cm": trans, "seconds": seconds,
                 "t_ij": pose.tolist(), "t_ij_gt": t_gt.tolist(),
-                "correspondences": corr, "info": est.info if est is not None else {},
+                "info": est.info if est is not None else {},
             })
     header = {
         "schema": "anchorreg-peers/1",
         "sequence": str(args.sequence), "name": seq.name, "frames": n,
         "size": args.size, "gap": args.gap, "protocol": protocol, "pairs": len(pairs),
         "max_depth_m": args.max_depth, "top_k": args.top_k,
+        "preprocess_seconds_per_frame": float(np.mean([f.preprocess_seconds for f in cache.values()])),
         "pose_convention": "T_ij = inv(T_wc_j) T_wc_i maps camera-i points into camera j",
         "settings": {k: getattr(args, k) for k in (
             "ratio", "ransac_threshold", "ransac_iterations", "voxel", "fpfh_iterations", "odometry_depth_diff", "seed")},
     }
-    summary = dict(header, methods={m: metrics.summarize_method(r) for m, r in records.items()})
+    summary = dict(header, methods=[metrics.summarize_method(m, r) for m, r in records.items()])
     write_json(args.out / "pairs.json", dict(header, records=records))
     write_json(args.out / "summary.json", summary)
     return summary
 
 
-def _acc(s):
-    return " | ".join(f"{a['percent']:.1f}" for a in s["accuracy"])
-
-
-def _num(x, fmt="{:.2f}"):
-    return "-" if x is None else fmt.format(x)
-
-
 def markdown(summary: dict) -> str:
-    """The two tables of a summary: pose (and time), correspondences."""
+    """The pose and correspondence tables of one run (see `peers.tables`)."""
     s = summary
-    lines = [
-        f"{s['name']}, {s['protocol']} pairs at gap {s['gap']}, {s['size']}x{s['size']}, "
-        f"{s['pairs']} pairs",
-        "",
-        "| method | fail | R@5° | R@10° | R@45° | R mean° | R med° "
-        "| t@5cm | t@10cm | t@25cm | t mean cm | t med cm | s/pair |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for m, r in s["methods"].items():
-        rd, tc = r["rotation_deg"], r["translation_cm"]
-        lines.append(
-            f"| {m} | {r['failures']} | {_acc(rd)} | {_num(rd['mean'])} | {_num(rd['median'])} "
-            f"| {_acc(tc)} | {_num(tc['mean'])} | {_num(tc['median'])} "
-            f"| {r['seconds_per_pair']['mean']:.3f} |"
-        )
-    corr = {m: r["correspondences"] for m, r in s["methods"].items() if r["correspondences"]}
-    if corr:
-        lines += [
-            "",
-            "| method | 3D@1cm | 3D@5cm | 3D@10cm | 2D@1px | 2D@2px | 2D@5px | evaluated/pair |",
-            "|---|---|---|---|---|---|---|---|",
-        ]
-        for m, c in corr.items():
-            a3 = " | ".join(f"{a['percent']:.1f}" for a in c["inlier_3d_cm"])
-            a2 = " | ".join(f"{a['percent']:.1f}" for a in c["inlier_2d_px"])
-            lines.append(f"| {m} | {a3} | {a2} | {c['mean_evaluated']:.0f} |")
-    return "\n".join(lines)
+    head = (f"{s['name']}, {s['protocol']} pairs at gap {s['gap']}, "
+            f"{s['size']}x{s['size']}, {s['pairs']} pairs\n\n")
+    return head + tables([s])
 
 
 def main(argv=None) -> int:

@@ -9,6 +9,7 @@ UR&R / sliding / pair-list samplers. Pixel centres sit at integer coordinates.
 from __future__ import annotations
 
 import re
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,6 +51,9 @@ class Frame:
     K: np.ndarray  # 3x3 intrinsics of the preprocessed image
     pose: np.ndarray  # camera-to-world
     name: str
+    K_orig: np.ndarray  # 3x3 intrinsics of the original image (2D errors are measured there)
+    cloud_orig: np.ndarray  # (N, 3) original depth at every 4th pixel (chamfer distance)
+    preprocess_seconds: float = 0.0
 
 
 def project_rotation(pose: np.ndarray, path: Path) -> np.ndarray:
@@ -282,8 +286,17 @@ def load_frame(seq: Sequence, k: int, size: int, max_depth: float) -> Frame:
         raise DataError(f"{e.depth_path}: depth must be single-channel 16-bit, got {raw.dtype}")
     raw = raw.astype(np.float64)
     depth = np.where((raw == 0) | (raw == 65535), 0.0, raw / e.depth_scale)
+    start = time.perf_counter()
     c, d, K = preprocess(color, depth, seq.intrinsics, size, max_depth)
-    return Frame(c, d, K, e.pose, e.name)
+    seconds = time.perf_counter() - start
+    fx, fy, cx, cy = seq.intrinsics
+    K_orig = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    # As the project's evaluation: every 4th pixel of the original depth, any valid depth.
+    sub = depth[::4, ::4]
+    v, u = np.nonzero(sub > 0)
+    z = sub[v, u]
+    cloud = np.stack([(4 * u - cx) / fx * z, (4 * v - cy) / fy * z, z], axis=1)
+    return Frame(c, d, K, e.pose, e.name, K_orig, cloud, seconds)
 
 
 # ---------------------------------------------------------------- pairs

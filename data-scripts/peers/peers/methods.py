@@ -29,6 +29,7 @@ class Estimate:
     src: np.ndarray | None = None
     dst: np.ndarray | None = None
     conf: np.ndarray | None = None
+    confidence: float = 0.0  # the method's pose confidence (inlier fraction / fitness)
     info: dict = field(default_factory=dict)
 
 
@@ -142,7 +143,7 @@ def sift_ransac(fi: Frame, fj: Frame, cfg) -> Estimate:
     src = backproject(fi.K, uv_i[ok], z_i[ok])
     dst = backproject(fj.K, uv_j[ok], z_j[ok])
     pose, mask = ransac_rigid(src, dst, cfg.ransac_threshold, cfg.ransac_iterations, cfg.seed)
-    return Estimate(pose, src, dst, conf[ok],
+    return Estimate(pose, src, dst, conf[ok], float(mask.mean()),
                     {"matches": len(good), "with_depth": int(ok.sum()), "inliers": int(mask.sum())})
 
 
@@ -233,7 +234,7 @@ def fpfh_ransac_icp(fi: Frame, fj: Frame, cfg) -> Estimate:
     conf = 1.0 - d1 / np.maximum(dd, 1e-12)
     src = np.asarray(down_i.points)
     dst = np.asarray(down_j.points)[nn[:, 0]]
-    return Estimate(pose, src, dst, conf, {
+    return Estimate(pose, src, dst, conf, float(icp.fitness), {
         "points": [len(down_i.points), len(down_j.points)],
         "ransac_inliers": len(result.correspondence_set),
         "icp_fitness": float(icp.fitness),
@@ -269,7 +270,7 @@ def rgbd_odometry(fi: Frame, fj: Frame, cfg) -> Estimate:
     )
     if not ok:
         raise PeerFailure("odometry did not converge")
-    return Estimate(np.asarray(trans).copy())
+    return Estimate(np.asarray(trans).copy(), confidence=1.0)
 
 
 METHODS = {

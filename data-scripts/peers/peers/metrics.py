@@ -86,44 +86,62 @@ def correspondence_errors(src: np.ndarray, dst: np.ndarray, conf: np.ndarray,
     return {
         "evaluated": int(order.size),
         "error_3d_cm": summarize(e3.tolist(), CORR_3D_THRESHOLDS_CM),
-        "error_2d_px": summarize(e2.tolist(), CORR_2D_THRESHOLDS_PX, int((~ok).sum())),
+        "error_2d_px": summarize(e2.tolist(), CORR_2D_THRESHOLDS_PX, int((~ok).sum()))
+        if e2.size else None,
         "behind_camera": int((~ok).sum()),
     }
 
 
-def summarize_method(records: list[dict]) -> dict:
-    """Dataset summary of one method's per-pair records (schema in the README)."""
-    rot = [r["rotation_deg"] for r in records]
-    trans = [r["translation_cm"] for r in records]
-    secs = [r["seconds"] for r in records]
-    out = {
-        "pairs": len(records),
-        "failures": sum(1 for r in records if r["failed"]),
-        "rotation_deg": summarize(rot, ROTATION_THRESHOLDS_DEG),
-        "translation_cm": summarize(trans, TRANSLATION_THRESHOLDS_CM),
-        "seconds_per_pair": {"mean": float(np.mean(secs)), "median": float(np.median(secs))},
-        "correspondences": None,
-    }
-    if any(r.get("correspondences") is not None for r in records):
-        # Mean over pairs of the per-pair inlier percentage; a pair without
-        # correspondences contributes 0 % (it is a failure of the matcher).
-        def mean_acc(key, thresholds):
-            acc = []
-            for t_idx, t in enumerate(thresholds):
-                vals = [
-                    r["correspondences"][key]["accuracy"][t_idx]["percent"]
-                    if r.get("correspondences") else 0.0
-                    for r in records
-                ]
-                acc.append({"threshold": t, "percent": float(np.mean(vals))})
-            return acc
+def aligned_chamfer_m(src: np.ndarray, dst: np.ndarray, t_est: np.ndarray) -> float | None:
+    """Symmetric chamfer distance (metres) between the source cloud moved by the estimate
+    and the target cloud: (mean_p min_q |p - q| + mean_q min_p |p - q|) / 2."""
+    import open3d as o3d
 
-        evaluated = [r["correspondences"]["evaluated"] if r.get("correspondences") else 0
-                     for r in records]
-        out["correspondences"] = {
-            "pairs_without": sum(1 for r in records if not r.get("correspondences")),
-            "mean_evaluated": float(np.mean(evaluated)),
-            "inlier_3d_cm": mean_acc("error_3d_cm", CORR_3D_THRESHOLDS_CM),
-            "inlier_2d_px": mean_acc("error_2d_px", CORR_2D_THRESHOLDS_PX),
-        }
-    return out
+    if len(src) == 0 or len(dst) == 0:
+        return None
+    a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src @ t_est[:3, :3].T + t_est[:3, 3]))
+    b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(dst))
+    return 0.5 * float(np.mean(a.compute_point_cloud_distance(b))
+                       + np.mean(b.compute_point_cloud_distance(a)))
+
+
+def _pooled_inliers(records: list[dict], key: str) -> list[float] | None:
+    """Inlier percentages over all evaluated correspondences of all pairs (each pair
+    weighted by its evaluated count, as `anchorreg_trainer::eval`); pairs without
+    correspondences (or without any 2D error) are left out."""
+    sums, count = np.zeros(3), 0.0
+    for r in records:
+        c = r.get("correspondences")
+        if not c or not c.get(key):
+            continue
+        sums += c["evaluated"] * np.array([a["percent"] for a in c[key]["accuracy"]])
+        count += c["evaluated"]
+    return (sums / count).tolist() if count > 0 else None
+
+
+def summarize_method(name: str, records: list[dict]) -> dict:
+    """One method's dataset summary: the fields of `anchorreg_trainer::eval::EvalSummary`
+    (method, pairs, pose, chamfer_m, inliers_3d_percent, inliers_2d_percent,
+    seconds_per_pair) plus failures, the median time and the correspondence pair count."""
+    rot = [r["error"]["rotation_deg"] for r in records]
+    trans = [r["error"]["translation_cm"] for r in records]
+    secs = [r["seconds"] for r in records]
+    chamfers = [r["chamfer_m"] for r in records if r["chamfer_m"] is not None]
+    return {
+        "method": name,
+        "pairs": len(records),
+        "pose": {
+            "rotation_deg": summarize(rot, ROTATION_THRESHOLDS_DEG),
+            "translation_cm": summarize(trans, TRANSLATION_THRESHOLDS_CM),
+        },
+        "chamfer_m": float(np.mean(chamfers)) if chamfers else None,
+        "inliers_3d_percent": _pooled_inliers(records, "error_3d_cm"),
+        "inliers_2d_percent": _pooled_inliers(records, "error_2d_px"),
+        "seconds_per_pair": float(np.mean(secs)),
+        "failures": sum(1 for r in records if r["failed"]),
+        "seconds_per_pair_median": float(np.median(secs)),
+        "pairs_with_correspondences": sum(1 for r in records if r.get("correspondences")),
+        "mean_evaluated": float(np.mean([
+            r["correspondences"]["evaluated"] if r.get("correspondences") else 0
+            for r in records])),
+    }

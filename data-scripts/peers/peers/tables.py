@@ -11,41 +11,44 @@ import sys
 from pathlib import Path
 
 
-def _pct(acc):
-    return " | ".join(f"{a['percent']:.1f}" for a in acc)
-
-
 def _f(x):
     return "-" if x is None else f"{x:.2f}"
 
 
+def _three(v):
+    return " / ".join(f"{x:.1f}" for x in v) if v else "-"
+
+
 def tables(summaries: list[dict]) -> str:
-    """Pose table then correspondence table for the given summaries, in order."""
+    """Pose table then correspondence table for the given summaries, in order; the
+    columns of the project's evaluation tables plus the failure count."""
     pose = [
-        "| data | pairs | size | method | fail | R@5° | R@10° | R@45° | R mean° | R med° "
-        "| t@5cm | t@10cm | t@25cm | t mean cm | t med cm | s/pair |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| data | pairs | size | method | fail | R acc 5/10/45 deg | R mean | R med "
+        "| t acc 5/10/25 cm | t mean | t med | chamfer (m) | s/pair |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     corr = [
-        "| data | pairs | size | method | 3D@1cm | 3D@5cm | 3D@10cm | 2D@1px | 2D@2px "
-        "| 2D@5px | evaluated/pair |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| data | pairs | size | method | 3D inliers 1/5/10 cm (%) | 2D inliers 1/2/5 px (%) "
+        "| evaluated/pair |",
+        "|---|---|---|---|---|---|---|",
     ]
     for s in summaries:
-        data = f"{s['name']}"
         pairs = f"{s['protocol']} gap {s['gap']} ({s['pairs']})"
-        for m, r in s["methods"].items():
-            rd, tc = r["rotation_deg"], r["translation_cm"]
+        for r in s["methods"]:
+            rd, tc = r["pose"]["rotation_deg"], r["pose"]["translation_cm"]
+            chamfer = "-" if r["chamfer_m"] is None else f"{r['chamfer_m']:.4f}"
             pose.append(
-                f"| {data} | {pairs} | {s['size']} | {m} | {r['failures']} | {_pct(rd['accuracy'])} "
-                f"| {_f(rd['mean'])} | {_f(rd['median'])} | {_pct(tc['accuracy'])} "
-                f"| {_f(tc['mean'])} | {_f(tc['median'])} | {r['seconds_per_pair']['mean']:.3f} |"
+                f"| {s['name']} | {pairs} | {s['size']} | {r['method']} | {r['failures']} "
+                f"| {_three([a['percent'] for a in rd['accuracy']])} | {_f(rd['mean'])} "
+                f"| {_f(rd['median'])} | {_three([a['percent'] for a in tc['accuracy']])} "
+                f"| {_f(tc['mean'])} | {_f(tc['median'])} | {chamfer} "
+                f"| {r['seconds_per_pair']:.3f} |"
             )
-            c = r["correspondences"]
-            if c:
+            if r["inliers_3d_percent"] is not None:
                 corr.append(
-                    f"| {data} | {pairs} | {s['size']} | {m} | {_pct(c['inlier_3d_cm'])} "
-                    f"| {_pct(c['inlier_2d_px'])} | {c['mean_evaluated']:.0f} |"
+                    f"| {s['name']} | {pairs} | {s['size']} | {r['method']} "
+                    f"| {_three(r['inliers_3d_percent'])} | {_three(r['inliers_2d_percent'])} "
+                    f"| {r['mean_evaluated']:.0f} |"
                 )
     return "\n".join(pose + [""] + corr)
 
