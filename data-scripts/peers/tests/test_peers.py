@@ -103,6 +103,24 @@ class Metrics(unittest.TestCase):
         self.assertEqual(c3["behind_camera"], 1)
         self.assertAlmostEqual(c3["error_2d_px"]["accuracy"][2]["percent"], 200 / 3)
 
+    def test_chamfer_and_pooled_inliers(self):
+        a = np.array([[0.0, 0, 1], [1.0, 0, 1]])
+        t = np.eye(4)
+        t[0, 3] = 0.1
+        self.assertAlmostEqual(metrics.aligned_chamfer_m(a, a, np.eye(4)), 0.0)
+        self.assertAlmostEqual(metrics.aligned_chamfer_m(a, a, t), 0.1)
+
+        def rec(n, p3, failed=False):
+            acc = [{"threshold": 1.0, "percent": p3}] * 3
+            c = {"evaluated": n, "error_3d_cm": {"accuracy": acc}, "error_2d_px": None}
+            return {"error": {"rotation_deg": 1.0, "translation_cm": 2.0}, "chamfer_m": None,
+                    "seconds": 0.1, "failed": failed, "correspondences": c if n else None}
+
+        s = metrics.summarize_method("m", [rec(100, 50.0), rec(300, 10.0), rec(0, 0, True)])
+        self.assertAlmostEqual(s["inliers_3d_percent"][0], 20.0)
+        self.assertIsNone(s["inliers_2d_percent"])
+        self.assertEqual((s["failures"], s["pairs_with_correspondences"]), (1, 2))
+
     def test_backprojection_inverts_projection(self):
         K = np.array([[150.0, 0, 63.5], [0, 151.0, 64.2], [0, 0, 1]])
         uv = np.array([[0.0, 0.0], [12.3, 99.9]])
