@@ -200,6 +200,32 @@ mod without_ground_truth {
     }
 }
 
+mod networks {
+    use super::*;
+
+    #[test]
+    fn syncmatch_runs_on_a_network_without_the_embedding_and_de_sc_refuses_it() {
+        let config = tiny_config(Method::SyncMatch);
+        let clip = rendered_clip(&config);
+        let net =
+            FeatureNetwork::with_seed(&NetworkConfig::without_distance_embedding(), Device::Cpu, 0)
+                .unwrap();
+        let mut tape = Tape::new();
+        let out = baselines::forward(&net, &config, &clip, 0, false, &mut tape).unwrap();
+        assert!(out.registration_loss > 0.0 && out.registration_loss.is_finite());
+
+        let config = tiny_config(Method::SyncMatchDeSc);
+        let mut tape = Tape::new();
+        let err = baselines::forward(&net, &config, &clip, 0, false, &mut tape)
+            .err()
+            .expect("no distance embedding");
+        assert!(
+            matches!(&err, TrainerError::Config { reason } if reason.contains("distance embedding")),
+            "{err}"
+        );
+    }
+}
+
 mod modes {
     use super::*;
 

@@ -54,7 +54,8 @@ pub fn method_name(method: Method) -> &'static str {
 ///
 /// # Errors
 /// [`TrainerError::GroundTruthRequired`] for SyncMatch+DE+SC on a clip without
-/// ground-truth poses; the errors of the kernels and the network otherwise.
+/// ground-truth poses; [`TrainerError::NonFinite`] for a NaN or infinite baseline loss;
+/// the errors of the kernels and the network otherwise.
 pub fn forward(
     net: &FeatureNetwork,
     config: &TrainConfig,
@@ -63,13 +64,19 @@ pub fn forward(
     train: bool,
     tape: &mut Tape,
 ) -> Result<StepOutput, TrainerError> {
-    match config.method {
-        Method::Ours => pipeline::forward(net, config, clip, step, train, tape),
-        Method::SyncMatch => syncmatch::forward(net, config, clip, step, train, tape),
-        Method::SyncMatchPe => syncmatch::forward(net, config, clip, step, train, tape),
-        Method::SyncMatchGc => syncmatch::forward(net, config, clip, step, train, tape),
-        Method::SyncMatchDeSc => gt_anchors::forward(net, config, clip, step, train, tape),
+    let out = match config.method {
+        Method::Ours => return pipeline::forward(net, config, clip, step, train, tape),
+        Method::SyncMatch | Method::SyncMatchPe | Method::SyncMatchGc => {
+            syncmatch::forward(net, config, clip, step, train, tape)?
+        }
+        Method::SyncMatchDeSc => gt_anchors::forward(net, config, clip, step, train, tape)?,
+    };
+    if !out.registration_loss.is_finite() {
+        return Err(TrainerError::NonFinite {
+            what: format!("{} registration loss", method_name(config.method)),
+        });
     }
+    Ok(out)
 }
 
 /// Every pair `i < j` of `views` views.

@@ -40,7 +40,27 @@ impl RatioMatches {
 }
 
 /// Nearest neighbour of every row of `scores` (`[N, M]`, `M >= 2`) with its ratio weight,
-/// keeping the `top_k` highest-weighted rows.
+/// keeping the `top_k` highest-weighted rows (in decreasing weight).
+///
+/// # Example
+/// ```
+/// use anchorreg_trainer::baselines::ratio::ratio_top_k;
+/// use tch::Tensor;
+/// // Row 0 has a distinctive best match (column 0), row 1 an ambiguous one.
+/// let scores = Tensor::from_slice(&[0.95f32, 0.1, 0.0, 0.6, 0.59, 0.0]).view([2, 3]);
+/// let m = ratio_top_k(&scores, 1).unwrap();
+/// assert_eq!(m.query.int64_value(&[0]), 0);
+/// assert_eq!(m.target.int64_value(&[0]), 0);
+/// let d = |s: f64| (2.0 - 2.0 * s).sqrt();
+/// approx::assert_relative_eq!(
+///     m.weights.double_value(&[0]),
+///     1.0 - d(0.95) / d(0.1),
+///     epsilon = 1e-5
+/// );
+/// ```
+///
+/// # Errors
+/// [`TrainerError::Shape`] unless `scores` is `[N >= 1, M >= 2]`.
 pub fn ratio_top_k(scores: &Tensor, top_k: usize) -> Result<RatioMatches, TrainerError> {
     let size = scores.size();
     if size.len() != 2 || size[0] < 1 || size[1] < 2 {
