@@ -252,9 +252,9 @@ def preprocess(color: np.ndarray, depth: np.ndarray, intrinsics, size: int, max_
     sy, oy = _axis_map(y0, side, size)
     wx = _area_weights(w, size, sx, ox)
     wy = _area_weights(h, size, sy, oy)
-    c = color.astype(np.float32)
-    horiz = np.einsum("xw,hwc->hxc", wx.astype(np.float32), c)
-    out_c = np.einsum("yh,hxc->yxc", wy.astype(np.float32), horiz)
+    # Separable: rows then columns, as matrix products of the box-filter weights.
+    horiz = wx.astype(np.float32) @ color.astype(np.float32)  # (h, size, 3)
+    out_c = (wy.astype(np.float32) @ horiz.reshape(h, -1)).reshape(size, size, 3)
     out_c = np.clip(np.round(out_c), 0, 255).astype(np.uint8)
     ix = _nearest_index(size, w, sx, ox)
     iy = _nearest_index(size, h, sy, oy)
