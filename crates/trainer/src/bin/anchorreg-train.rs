@@ -82,7 +82,8 @@ fn bench(config: &TrainConfig, steps: usize, device: tch::Device) -> Result<()> 
         let s = r.seconds;
         println!(
             "step {k}: {:.3} s (data {data:.3}, features {:.3}, coarse {:.3}, multi {:.3}, \
-             fine {:.3}, pose {:.3}, backward {:.3}) loss {:?} anchors {}{}",
+             fine {:.3}, pose {:.3}, backward {:.3}) loss {:?} (cycle {:?}, registration {:?}) \
+             anchors {}{}",
             s.total + data,
             s.features,
             s.coarse_matching,
@@ -91,6 +92,8 @@ fn bench(config: &TrainConfig, steps: usize, device: tch::Device) -> Result<()> 
             s.pose_block,
             s.backward,
             r.loss,
+            r.cycle,
+            r.registration,
             r.anchors,
             r.skipped
                 .map(|w| format!(" skipped: {w}"))

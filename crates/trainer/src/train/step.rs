@@ -1,5 +1,6 @@
-//! One training step: forward, backward through the tape, the NaN/inf guard, gradient-norm
-//! clipping and the Adam update.
+//! One training step of `config.method` (the paper's method, or a baseline, through
+//! [`crate::baselines::forward`]): forward, backward through the tape, the NaN/inf guard,
+//! gradient-norm clipping and the Adam update.
 //!
 //! Every random choice of step `s` derives from the run's seed and `s` (libtorch is
 //! reseeded with [`step_seed`] before the forward pass; the anchor extraction takes
@@ -20,10 +21,10 @@ use tch::{Device, Kind, Tensor};
 use super::checkpoint::{self, TrainState, first_non_finite};
 use super::log::{StepRecord, StepSeconds, finite};
 use crate::adam::Adam;
+use crate::baselines::forward;
 use crate::bridge::Tape;
 use crate::config::TrainConfig;
 use crate::pipeline::clip::PreparedClip;
-use crate::pipeline::forward;
 use crate::{TrainerError, pipeline};
 
 /// The libtorch seed of training step `step` of a run seeded with `seed`.

@@ -8,10 +8,10 @@ use anchorreg_network::FeatureNetwork;
 use serde::{Deserialize, Serialize};
 
 use crate::TrainerError;
+use crate::baselines::forward;
 use crate::bridge::Tape;
 use crate::config::TrainConfig;
 use crate::pipeline::clip::PreparedClip;
-use crate::pipeline::forward;
 
 /// Median and mean rotation (degrees) and translation (centimetres) errors.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
