@@ -1,8 +1,9 @@
 //! Loss curves as a PNG, drawn by hand with the image crate: a white canvas, axes with
 //! ten ticks each, faint horizontal grid lines, and one polyline per series (black: total
 //! loss, blue: cycle-consistency, red: registration). The x axis spans the logged steps,
-//! the y axis `[0, max]` of the finite values; no text is drawn (the ranges are in the
-//! JSON lines beside the plot).
+//! each curve's y axis `[0, max]` of its own finite values (the cycle loss is orders of
+//! magnitude above the registration loss, so one shared scale would flatten the latter); no
+//! text is drawn (the values are in the JSON lines beside the plot).
 
 use std::path::Path;
 
@@ -57,7 +58,6 @@ pub fn render(series: &[Series]) -> RgbImage {
     let points = || series.iter().flat_map(|(s, _)| s.iter().filter(finite));
     let x_min = points().map(|p| p.0).fold(f64::INFINITY, f64::min);
     let x_max = points().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
-    let y_max = points().map(|p| p.1).fold(0.0, f64::max);
     let (x0, x1, y0, y1) = (MARGIN, w - MARGIN / 2, h - MARGIN, MARGIN / 2);
     for k in 0..=10 {
         let gy = y0 + (y1 - y0) * k / 10;
@@ -74,20 +74,25 @@ pub fn render(series: &[Series]) -> RgbImage {
         return img;
     }
     let x_span = (x_max - x_min).max(1e-12);
-    let y_span = y_max.max(1e-12);
-    let to_pixel = |(x, y): (f64, f64)| {
+    let to_pixel = |(x, y): (f64, f64), y_span: f64| {
         let px = x0 as f64 + (x - x_min) / x_span * (x1 - x0) as f64;
         let py = y0 as f64 + (y.max(0.0) / y_span) * (y1 - y0) as f64;
         (px.round() as i64, py.round() as i64)
     };
     for (s, c) in series {
+        let y_span = s
+            .iter()
+            .filter(finite)
+            .map(|p| p.1)
+            .fold(0.0, f64::max)
+            .max(1e-12);
         let mut previous = None;
         for p in s {
             if !(p.0.is_finite() && p.1.is_finite()) {
                 previous = None;
                 continue;
             }
-            let q = to_pixel(*p);
+            let q = to_pixel(*p, y_span);
             match previous {
                 Some(prev) => line(&mut img, prev, q, *c),
                 None => put(&mut img, q.0, q.1, *c),
