@@ -30,6 +30,7 @@ use std::time::Instant;
 use anchorreg_geometry::Se3;
 use anchorreg_geometry::kabsch::kabsch;
 use anchorreg_geometry::sync::{PairwisePose, SyncOptions, synchronize};
+use anchorreg_matching::hard_match::{HardMatchOptions, from_plan};
 use anchorreg_matching::refine::{RefineProblem, soft_argmax};
 use anchorreg_matching::sinkhorn::{SinkhornOptions, SinkhornProblem, sinkhorn};
 use anchorreg_network::{AnchorGeometry, FeatureNetwork};
@@ -180,39 +181,6 @@ pub struct Registrar {
     config: RegistrarConfig,
 }
 
-/// The mutual best matches of a plan's inner block (the dustbins excluded from the
-/// maxima, as SuperGlue does) (`rows x cols`, row-major, with the
-/// dustbin column at `cols` in each row of `plan_cols = cols + 1`): `(r, s, mass)`.
-fn mutual_matches(
-    plan: &[f64],
-    rows: usize,
-    cols: usize,
-    threshold: f64,
-) -> Vec<(usize, usize, f64)> {
-    let c = cols + 1;
-    let row_best: Vec<usize> = (0..rows)
-        .map(|r| {
-            (0..cols)
-                .max_by(|&a, &b| plan[r * c + a].total_cmp(&plan[r * c + b]))
-                .unwrap_or(cols)
-        })
-        .collect();
-    let col_best: Vec<usize> = (0..cols)
-        .map(|s| {
-            (0..rows)
-                .max_by(|&a, &b| plan[a * c + s].total_cmp(&plan[b * c + s]))
-                .unwrap_or(rows)
-        })
-        .collect();
-    (0..rows)
-        .filter_map(|r| {
-            let s = row_best[r];
-            (s < cols && col_best[s] == r && plan[r * c + s] >= threshold)
-                .then(|| (r, s, plan[r * c + s]))
-        })
-        .collect()
-}
-
 fn host(t: &Tensor) -> Result<Vec<f64>, TrainerError> {
     Vec::<f64>::try_from(t.detach().to_kind(Kind::Double).contiguous().view([-1]))
         .map_err(TrainerError::torch("tensor to host"))
@@ -299,11 +267,23 @@ impl Registrar {
             op: "coarse sinkhorn".into(),
             reason: e.to_string(),
         })?;
-        let mut matches: Vec<(usize, usize, f64)> =
-            mutual_matches(&plan.plan, m, n, cfg.match_threshold)
-                .into_iter()
-                .filter(|&(r, s, _)| qi.valid[r] && qj.valid[s])
-                .collect();
+        // Mutual best matches of the inner block: the dustbins take no part in the maxima
+        // (as in SuperGlue), so a diffuse plan still yields its strongest matches.
+        let options = HardMatchOptions {
+            threshold: cfg.match_threshold,
+            mutual: true,
+            slack: false,
+            top_k: None,
+        };
+        let mut matches: Vec<(usize, usize, f64)> = from_plan(&plan.inner_plan(), m, n, &options)
+            .map_err(|e| TrainerError::Kernel {
+                op: "coarse matches".into(),
+                reason: e.to_string(),
+            })?
+            .into_iter()
+            .filter(|h| qi.valid[h.row] && qj.valid[h.col])
+            .map(|h| (h.row, h.col, h.confidence))
+            .collect();
         matches.sort_by(|a, b| b.2.total_cmp(&a.2));
         matches.truncate(cfg.max_matches);
         times.coarse = clock.elapsed().as_secs_f64();
