@@ -5,6 +5,7 @@ pub mod adam;
 pub mod baselines;
 pub mod bridge;
 pub mod config;
+pub mod default_model;
 pub mod error;
 pub mod eval;
 pub mod kernels;

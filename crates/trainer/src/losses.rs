@@ -55,8 +55,10 @@ pub enum CycleEstimate {
 /// ```
 ///
 /// `s_ij` (`[m, n]`) and `s_ji` (`[n, m]`) are the soft matchings without their dustbin
-/// row and column. The stochastic estimate replaces each `|A|_F` by an unbiased
-/// estimate of `|A|_F^2` (see [`CycleEstimate`]).
+/// row and column. Each term is divided by the norm of its identity (`|I_m|_F = sqrt(m)`),
+/// so a term is 1 for an all-zero matching at any grid size and the loss does not grow
+/// with the number of coarse cells. The stochastic estimate replaces each normalised
+/// `|A|_F` by an unbiased estimate of the normalised `|A|_F^2 / m` (see [`CycleEstimate`]).
 pub fn cycle_consistency_loss(s_ij: &Tensor, s_ji: &Tensor, estimate: CycleEstimate) -> Tensor {
     let (m, n) = (s_ij.size()[0], s_ij.size()[1]);
     let options = (s_ij.kind(), s_ij.device());
@@ -64,35 +66,41 @@ pub fn cycle_consistency_loss(s_ij: &Tensor, s_ji: &Tensor, estimate: CycleEstim
         CycleEstimate::Exact => {
             let eye_m = Tensor::eye(m, options);
             let eye_n = Tensor::eye(n, options);
-            let norm = |a: Tensor| a.square().sum(Kind::Double).sqrt();
-            norm(s_ij.matmul(&s_ij.transpose(0, 1)) - &eye_m)
-                + norm(s_ij.transpose(0, 1).matmul(s_ij) - &eye_n)
-                + norm(s_ij.matmul(s_ji) - &eye_m)
-                + norm(s_ji.matmul(s_ij) - &eye_n)
+            let norm =
+                |a: Tensor, dim: i64| a.square().sum(Kind::Double).sqrt() / (dim as f64).sqrt();
+            norm(s_ij.matmul(&s_ij.transpose(0, 1)) - &eye_m, m)
+                + norm(s_ij.transpose(0, 1).matmul(s_ij) - &eye_n, n)
+                + norm(s_ij.matmul(s_ji) - &eye_m, m)
+                + norm(s_ji.matmul(s_ij) - &eye_n, n)
         }
         CycleEstimate::Stochastic { probes } => {
             let z_m = rademacher(m, probes, s_ij.kind(), s_ij.device());
             let z_n = rademacher(n, probes, s_ij.kind(), s_ij.device());
-            let mean_sq = |az: Tensor| az.square().sum(Kind::Double) / probes as f64;
+            let mean_sq =
+                |az: Tensor, dim: i64| az.square().sum(Kind::Double) / (probes * dim) as f64;
             // (S S^T - I) z = S (S^T z) - z, and so on.
-            mean_sq(s_ij.matmul(&s_ij.transpose(0, 1).matmul(&z_m)) - &z_m)
-                + mean_sq(s_ij.transpose(0, 1).matmul(&s_ij.matmul(&z_n)) - &z_n)
-                + mean_sq(s_ij.matmul(&s_ji.matmul(&z_m)) - &z_m)
-                + mean_sq(s_ji.matmul(&s_ij.matmul(&z_n)) - &z_n)
+            mean_sq(s_ij.matmul(&s_ij.transpose(0, 1).matmul(&z_m)) - &z_m, m)
+                + mean_sq(s_ij.transpose(0, 1).matmul(&s_ij.matmul(&z_n)) - &z_n, n)
+                + mean_sq(s_ij.matmul(&s_ji.matmul(&z_m)) - &z_m, m)
+                + mean_sq(s_ji.matmul(&s_ij.matmul(&z_n)) - &z_n, n)
         }
     }
 }
 
-/// The exact squared-norm version of [`cycle_consistency_loss`], the expectation of its
-/// stochastic estimate.
+/// The exact squared-norm version of [`cycle_consistency_loss`] (each term divided by
+/// `|I|_F^2`), the expectation of its stochastic estimate.
 pub fn cycle_consistency_loss_squared(s_ij: &Tensor, s_ji: &Tensor) -> Tensor {
     let (m, n) = (s_ij.size()[0], s_ij.size()[1]);
     let options = (s_ij.kind(), s_ij.device());
-    let sq = |a: Tensor| a.square().sum(Kind::Double);
-    sq(s_ij.matmul(&s_ij.transpose(0, 1)) - Tensor::eye(m, options))
-        + sq(s_ij.transpose(0, 1).matmul(s_ij) - Tensor::eye(n, options))
-        + sq(s_ij.matmul(s_ji) - Tensor::eye(m, options))
-        + sq(s_ji.matmul(s_ij) - Tensor::eye(n, options))
+    let sq = |a: Tensor, dim: i64| a.square().sum(Kind::Double) / dim as f64;
+    sq(
+        s_ij.matmul(&s_ij.transpose(0, 1)) - Tensor::eye(m, options),
+        m,
+    ) + sq(
+        s_ij.transpose(0, 1).matmul(s_ij) - Tensor::eye(n, options),
+        n,
+    ) + sq(s_ij.matmul(s_ji) - Tensor::eye(m, options), m)
+        + sq(s_ji.matmul(s_ij) - Tensor::eye(n, options), n)
 }
 
 /// A `[rows, cols]` matrix of independent +-1 entries (from libtorch's seeded generator).
@@ -154,6 +162,17 @@ mod tests {
         let soft = Tensor::rand([5, 5], options()).softmax(1, Kind::Double);
         let loss = cycle_consistency_loss(&soft, &soft.transpose(0, 1), CycleEstimate::Exact);
         assert!(loss.double_value(&[]) > 0.1);
+    }
+
+    #[test]
+    fn each_term_of_an_empty_matching_weighs_one_at_any_size() {
+        for n in [4, 64] {
+            let zero = Tensor::zeros([n, n], options());
+            let exact = cycle_consistency_loss(&zero, &zero, CycleEstimate::Exact);
+            assert_relative_eq!(exact.double_value(&[]), 4.0, epsilon = 1e-12);
+            let squared = cycle_consistency_loss_squared(&zero, &zero);
+            assert_relative_eq!(squared.double_value(&[]), 4.0, epsilon = 1e-12);
+        }
     }
 
     #[test]

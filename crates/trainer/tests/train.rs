@@ -311,7 +311,9 @@ mod runs {
                 .all(|r| r.loss.is_some() && r.seconds.total > 0.0)
         );
         let validation = std::fs::read_to_string(out.join("validation.jsonl")).unwrap();
-        assert_eq!(validation.lines().count(), 2);
+        // Step 0 (the untrained network) and after each of the two steps.
+        assert_eq!(validation.lines().count(), 3);
+        assert!(validation.starts_with("{\"step\":0,"));
         assert!(validation.contains("rotation_median_deg"));
         let plot = image::open(out.join("loss.png")).unwrap();
         assert!(plot.width() > 100);

@@ -152,6 +152,18 @@ pub fn run(
     );
     bar.set_position(start_step as u64);
 
+    if start_step == 0 && !validation.is_empty() {
+        // Step 0 validates the untrained network: the reference a trained one must beat.
+        let v = validate(trainer.network(), config, &validation, 0)?;
+        validation_log.write(&v)?;
+        if let Some(e) = &v.estimate {
+            bar.println(format!(
+                "step 0 (untrained): rotation median {:.2} deg, translation median {:.1} cm",
+                e.rotation_median_deg, e.translation_median_cm
+            ));
+        }
+    }
+
     let stop_file = run_dir.join(STOP_FILE);
     let mut stopped = false;
     let mut last_validation = None;
