@@ -64,6 +64,48 @@ pub enum TrainerError {
         /// Which value.
         what: String,
     },
+    /// An input image cannot be used: corrupt, not the expected pixel format (e.g. depth
+    /// that is not single-channel 16-bit), or a size that does not match.
+    #[error("bad image {path}: {reason}")]
+    BadImage {
+        /// The image file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A camera intrinsics file is malformed or holds unusable values (NaN, non-positive
+    /// focal length, a size that differs from the images).
+    #[error("bad intrinsics in {path}: {reason}")]
+    Intrinsics {
+        /// The intrinsics file.
+        path: std::path::PathBuf,
+        /// What is wrong, naming the value.
+        reason: String,
+    },
+    /// A depth image has no valid pixel (every value is 0, 65535 or beyond the range).
+    #[error("depth image {path} has no valid pixel")]
+    EmptyDepth {
+        /// The depth file (or the frame's name).
+        path: std::path::PathBuf,
+    },
+    /// A frame index outside the sequence.
+    #[error("frame {index} out of range: {dataset} has {len} frames (0..{len})")]
+    FrameOutOfRange {
+        /// The index asked for.
+        index: usize,
+        /// Number of frames.
+        len: usize,
+        /// The dataset directory.
+        dataset: std::path::PathBuf,
+    },
+    /// An output file could not be encoded.
+    #[error("cannot encode {path}: {reason}")]
+    Encode {
+        /// The file being written.
+        path: std::path::PathBuf,
+        /// What failed.
+        reason: String,
+    },
 }
 
 impl TrainerError {

@@ -8,6 +8,7 @@ pub mod config;
 pub mod default_model;
 pub mod error;
 pub mod eval;
+pub mod export;
 pub mod kernels;
 pub mod losses;
 pub mod pipeline;
