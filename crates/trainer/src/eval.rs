@@ -1,26 +1,44 @@
 //! Evaluation by the UR&R / SyncMatch protocol: pairs of a sequence, registration of each,
 //! the registration and correspondence tables, and per-pair records.
+//!
+//! A pair is registered by one of three [`Method`]s: the paper's test-time path (a
+//! [`Registrar`]), the training-time path of any trained variant ([`Method::Training`]:
+//! [`crate::baselines::forward`] in evaluation mode on the two-frame clip, which is how the
+//! SyncMatch-style baselines and the ablations run at test time), or the identity pose.
+//! [`load_model`] reads a trained network with the configuration it was trained with;
+//! [`read_summaries`] reads summaries back (this module's `summary.json` or the classical
+//! peers' one) so their rows merge into the tables.
 
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anchorreg_geometry::Se3;
 use anchorreg_geometry::metrics::{
-    CorrespondenceSummary, PoseError, PoseSummary, aligned_chamfer_distance, correspondence_errors,
-    pose_error, summarize, summarize_pose_errors,
+    Accuracy, CorrespondenceSummary, ErrorSummary, PoseError, PoseSummary,
+    aligned_chamfer_distance, correspondence_errors, pose_error, summarize, summarize_pose_errors,
 };
-use anchorreg_rgbd::RgbdFrame;
+use anchorreg_network::FeatureNetwork;
+use anchorreg_rgbd::{Clip, RgbdFrame};
 use nalgebra::Point3;
-use serde::Serialize;
+use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::TrainerError;
+use crate::baselines::{forward, method_name};
+use crate::bridge::Tape;
+use crate::config::TrainConfig;
+use crate::pipeline::clip::PreparedClip;
 use crate::register::{Registrar, Registration};
+use crate::train::checkpoint;
 
 /// Correspondences evaluated per pair (the most confident; all where fewer).
 pub const CORRESPONDENCES_PER_PAIR: usize = 500;
 
 /// What one method produced on one pair.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PairRecord {
+    /// The sequence the pair belongs to, where a dataset holds several.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sequence: Option<String>,
     /// Source frame index in the sequence.
     pub i: usize,
     /// Target frame index.
@@ -31,15 +49,19 @@ pub struct PairRecord {
     /// and the target cloud (both from depth, every 4th pixel).
     pub chamfer_m: Option<f64>,
     /// Correspondence errors of the most confident correspondences.
+    #[serde(deserialize_with = "wire::correspondences")]
     pub correspondences: Option<CorrespondenceSummary>,
     /// The method's pose confidence.
     pub confidence: f64,
     /// Seconds for the pair.
     pub seconds: f64,
+    /// Why the method produced no pose (it then counts as the identity), if it failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failed: Option<String>,
 }
 
 /// A pose error, serializable.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct PoseErrorJson {
     /// Degrees.
     pub rotation_deg: f64,
@@ -48,13 +70,14 @@ pub struct PoseErrorJson {
 }
 
 /// The tables over all pairs of a run.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EvalSummary {
     /// Method name.
     pub method: String,
     /// Pairs evaluated.
     pub pairs: usize,
     /// Rotation and translation tables.
+    #[serde(deserialize_with = "wire::pose")]
     pub pose: PoseSummary,
     /// Mean chamfer distance (metres) over pairs where it was computed.
     pub chamfer_m: Option<f64>,
@@ -64,6 +87,82 @@ pub struct EvalSummary {
     pub inliers_2d_percent: Option<[f64; 3]>,
     /// Mean seconds per pair.
     pub seconds_per_pair: f64,
+    /// Pairs on which the method produced no pose (counted as the identity).
+    #[serde(default)]
+    pub failures: usize,
+}
+
+/// Deserialization of the geometry crate's metric types (which serialize only) through
+/// plain mirrors with the same field names.
+mod wire {
+    use super::*;
+
+    #[derive(Deserialize)]
+    struct AccuracyWire {
+        threshold: f64,
+        percent: f64,
+    }
+
+    #[derive(Deserialize)]
+    struct ErrorSummaryWire {
+        count: usize,
+        mean: f64,
+        median: f64,
+        accuracy: Vec<AccuracyWire>,
+    }
+
+    impl From<ErrorSummaryWire> for ErrorSummary {
+        fn from(w: ErrorSummaryWire) -> Self {
+            ErrorSummary {
+                count: w.count,
+                mean: w.mean,
+                median: w.median,
+                accuracy: w
+                    .accuracy
+                    .into_iter()
+                    .map(|a| Accuracy {
+                        threshold: a.threshold,
+                        percent: a.percent,
+                    })
+                    .collect(),
+            }
+        }
+    }
+
+    #[derive(Deserialize)]
+    struct PoseSummaryWire {
+        rotation_deg: ErrorSummaryWire,
+        translation_cm: ErrorSummaryWire,
+    }
+
+    #[derive(Deserialize)]
+    struct CorrespondenceSummaryWire {
+        evaluated: usize,
+        error_3d_cm: ErrorSummaryWire,
+        error_2d_px: Option<ErrorSummaryWire>,
+        behind_camera: usize,
+    }
+
+    pub(super) fn pose<'de, D: Deserializer<'de>>(d: D) -> Result<PoseSummary, D::Error> {
+        let w = PoseSummaryWire::deserialize(d)?;
+        Ok(PoseSummary {
+            rotation_deg: w.rotation_deg.into(),
+            translation_cm: w.translation_cm.into(),
+        })
+    }
+
+    pub(super) fn correspondences<'de, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<Option<CorrespondenceSummary>, D::Error> {
+        Ok(
+            Option::<CorrespondenceSummaryWire>::deserialize(d)?.map(|w| CorrespondenceSummary {
+                evaluated: w.evaluated,
+                error_3d_cm: w.error_3d_cm.into(),
+                error_2d_px: w.error_2d_px.map(Into::into),
+                behind_camera: w.behind_camera,
+            }),
+        )
+    }
 }
 
 /// Points of a frame (every valid pixel, subsampled by `stride`) in its camera.
@@ -80,15 +179,114 @@ fn cloud(frame: &RgbdFrame, stride: usize) -> Vec<Point3<f64>> {
     out
 }
 
-/// How a pair is registered: the network, or a reference that needs no model.
+/// How a pair is registered: a network by one of its two paths, or a reference that needs
+/// no model.
 pub enum Method<'a> {
-    /// The test-time path of a registrar.
+    /// The paper's test-time path of a registrar.
     Registrar(&'a Registrar),
+    /// The training-time path of `config.method` with `config.components` (the
+    /// SyncMatch-style baselines and every ablation variant):
+    /// [`crate::baselines::forward`] in evaluation mode (`train = false`, no gradient,
+    /// past the anchor warm-up, libtorch seeded with `config.optim.seed`) on the clip of
+    /// the pair's two frames.
+    Training {
+        /// The trained network.
+        net: &'a FeatureNetwork,
+        /// The configuration it was trained with.
+        config: &'a TrainConfig,
+    },
     /// The identity pose (a reference row).
     Identity,
 }
 
-/// Registers and scores one pair whose frames both have ground-truth poses.
+/// What a method estimated for one pair, before scoring.
+struct Estimate {
+    pose: Se3,
+    registration: Option<Registration>,
+    failed: Option<String>,
+}
+
+/// Whether an error is the method failing on this pair (recorded as a failure with the
+/// identity pose) rather than bad input or a broken set-up (returned).
+fn is_method_failure(e: &TrainerError) -> bool {
+    matches!(
+        e,
+        TrainerError::Kernel { .. } | TrainerError::NonFinite { .. }
+    )
+}
+
+/// Runs the training-time path of `config` on a clip in evaluation mode; the relative
+/// estimates `(i, j, T_ij)` of every pair of its views.
+pub fn forward_eval(
+    net: &FeatureNetwork,
+    config: &TrainConfig,
+    clip: &Clip,
+) -> Result<Vec<(usize, usize, Se3)>, TrainerError> {
+    let prepared = PreparedClip::new(
+        clip,
+        config.data.image_size,
+        config.data.max_depth,
+        net.device(),
+    )?;
+    tch::manual_seed(config.optim.seed as i64);
+    let out = tch::no_grad(|| {
+        let mut tape = Tape::new();
+        forward(
+            net,
+            config,
+            &prepared,
+            config.pipeline.anchor_warmup_steps,
+            false,
+            &mut tape,
+        )
+    })?;
+    Ok(out.relative)
+}
+
+fn estimate(
+    method: &Method<'_>,
+    source: &RgbdFrame,
+    target: &RgbdFrame,
+) -> Result<Estimate, TrainerError> {
+    let outcome = match method {
+        Method::Identity => Ok((Se3::identity(), None)),
+        Method::Registrar(registrar) => registrar
+            .register(source, target)
+            .and_then(|r| Ok((r.t_ij.to_se3()?, Some(r)))),
+        Method::Training { net, config } => {
+            let clip = Clip {
+                frames: vec![source.clone(), target.clone()],
+            };
+            forward_eval(net, config, &clip).and_then(|relative| {
+                relative
+                    .into_iter()
+                    .find(|(i, j, _)| (*i, *j) == (0, 1))
+                    .map(|(_, _, t)| (t, None))
+                    .ok_or_else(|| TrainerError::Kernel {
+                        op: method_name(config.method).into(),
+                        reason: "no estimate for the pair".into(),
+                    })
+            })
+        }
+    };
+    match outcome {
+        Ok((pose, registration)) => Ok(Estimate {
+            pose,
+            registration,
+            failed: None,
+        }),
+        Err(e) if is_method_failure(&e) => Ok(Estimate {
+            pose: Se3::identity(),
+            registration: None,
+            failed: Some(e.to_string()),
+        }),
+        Err(e) => Err(e),
+    }
+}
+
+/// Registers and scores one pair whose frames both have ground-truth poses. A method that
+/// fails on the pair (a kernel rejecting it, a non-finite value) is recorded with the
+/// identity pose and the reason in [`PairRecord::failed`]; bad input is an error.
 pub fn evaluate_pair(
     method: &Method<'_>,
     source: &RgbdFrame,
@@ -96,22 +294,103 @@ pub fn evaluate_pair(
     i: usize,
     j: usize,
 ) -> Result<PairRecord, TrainerError> {
+    let truth = ground_truth(source, target, i, j)?;
+    let clock = Instant::now();
+    let estimate = estimate(method, source, target)?;
+    let seconds = clock.elapsed().as_secs_f64();
+    score(estimate, &truth, source, target, i, j, seconds)
+}
+
+/// `T_ij` from the frames' ground-truth camera-to-world poses.
+fn ground_truth(
+    source: &RgbdFrame,
+    target: &RgbdFrame,
+    i: usize,
+    j: usize,
+) -> Result<Se3, TrainerError> {
     let (Some(pose_i), Some(pose_j)) = (source.pose, target.pose) else {
         return Err(TrainerError::Data {
-            reason: format!("pair ({i}, {j}) lacks ground-truth poses"),
+            reason: format!(
+                "pair ({i}, {j}) ({} and {}) lacks ground-truth poses",
+                source.name, target.name
+            ),
         });
     };
-    let truth = Se3::relative(&pose_i, &pose_j);
+    Ok(Se3::relative(&pose_i, &pose_j))
+}
+
+/// Scores every pair of a clip from one forward pass of the training-time path (the
+/// multi-view estimate, synchronized where the method synchronizes). `indices` are the
+/// clip frames' positions in their sequence; seconds are the pass's time split evenly.
+pub fn evaluate_clip(
+    net: &FeatureNetwork,
+    config: &TrainConfig,
+    clip: &Clip,
+    indices: &[usize],
+) -> Result<Vec<PairRecord>, TrainerError> {
+    if indices.len() != clip.frames.len() {
+        return Err(TrainerError::Data {
+            reason: format!(
+                "{} frame indices for a clip of {} frames",
+                indices.len(),
+                clip.frames.len()
+            ),
+        });
+    }
     let clock = Instant::now();
-    let (estimate, registration): (Se3, Option<Registration>) = match method {
-        Method::Identity => (Se3::identity(), None),
-        Method::Registrar(registrar) => {
-            let r = registrar.register(source, target)?;
-            (r.t_ij.to_se3()?, Some(r))
-        }
+    let relative = match forward_eval(net, config, clip) {
+        Ok(r) => Ok(r),
+        Err(e) if is_method_failure(&e) => Err(e.to_string()),
+        Err(e) => return Err(e),
     };
-    let seconds = clock.elapsed().as_secs_f64();
-    let error: PoseError = pose_error(&estimate, &truth).map_err(|e| TrainerError::Kernel {
+    let pairs = crate::baselines::all_pairs(clip.frames.len());
+    let seconds = clock.elapsed().as_secs_f64() / pairs.len().max(1) as f64;
+    pairs
+        .into_iter()
+        .map(|(a, b)| {
+            let (source, target) = (&clip.frames[a], &clip.frames[b]);
+            let truth = ground_truth(source, target, indices[a], indices[b])?;
+            let estimate = match &relative {
+                Ok(r) => match r.iter().find(|(x, y, _)| (*x, *y) == (a, b)) {
+                    Some((_, _, t)) => Estimate {
+                        pose: *t,
+                        registration: None,
+                        failed: None,
+                    },
+                    None => Estimate {
+                        pose: Se3::identity(),
+                        registration: None,
+                        failed: Some(format!("no estimate for views ({a}, {b})")),
+                    },
+                },
+                Err(why) => Estimate {
+                    pose: Se3::identity(),
+                    registration: None,
+                    failed: Some(why.clone()),
+                },
+            };
+            score(
+                estimate, &truth, source, target, indices[a], indices[b], seconds,
+            )
+        })
+        .collect()
+}
+
+fn score(
+    estimate: Estimate,
+    truth: &Se3,
+    source: &RgbdFrame,
+    target: &RgbdFrame,
+    i: usize,
+    j: usize,
+    seconds: f64,
+) -> Result<PairRecord, TrainerError> {
+    let Estimate {
+        pose: estimate,
+        registration,
+        failed,
+    } = estimate;
+    let error: PoseError = pose_error(&estimate, truth).map_err(|e| TrainerError::Kernel {
         op: "metrics".into(),
         reason: e.to_string(),
     })?;
@@ -137,13 +416,14 @@ pub fn evaluate_pair(
             &src,
             &dst,
             &conf,
-            &truth,
+            truth,
             &target.camera,
             CORRESPONDENCES_PER_PAIR,
         )
         .ok()
     });
     Ok(PairRecord {
+        sequence: None,
         i,
         j,
         error: PoseErrorJson {
@@ -154,6 +434,7 @@ pub fn evaluate_pair(
         correspondences,
         confidence: registration.as_ref().map_or(0.0, |r| r.confidence),
         seconds,
+        failed,
     })
 }
 
@@ -207,6 +488,7 @@ pub fn summarize_records(
         inliers_2d_percent: weighted_inliers(records, |c| c.error_2d_px.as_ref().map(percent)),
         seconds_per_pair: records.iter().map(|r| r.seconds).sum::<f64>()
             / records.len().max(1) as f64,
+        failures: records.iter().filter(|r| r.failed.is_some()).count(),
     })
 }
 
@@ -222,13 +504,14 @@ fn accuracy_cells(summary: &anchorreg_geometry::metrics::ErrorSummary) -> String
 /// The registration and correspondence tables in Markdown, one row per summary.
 pub fn markdown_tables(summaries: &[EvalSummary]) -> String {
     let mut out = String::new();
-    out.push_str("| method | pairs | R acc 5/10/45 deg | R mean | R med | t acc 5/10/25 cm | t mean | t med | chamfer (m) | s/pair |\n");
-    out.push_str("|---|---|---|---|---|---|---|---|---|---|\n");
+    out.push_str("| method | pairs | fail | R acc 5/10/45 deg | R mean | R med | t acc 5/10/25 cm | t mean | t med | chamfer (m) | s/pair |\n");
+    out.push_str("|---|---|---|---|---|---|---|---|---|---|---|\n");
     for s in summaries {
         out.push_str(&format!(
-            "| {} | {} | {} | {:.2} | {:.2} | {} | {:.2} | {:.2} | {} | {:.3} |\n",
+            "| {} | {} | {} | {} | {:.2} | {:.2} | {} | {:.2} | {:.2} | {} | {:.3} |\n",
             s.method,
             s.pairs,
+            s.failures,
             accuracy_cells(&s.pose.rotation_deg),
             s.pose.rotation_deg.mean,
             s.pose.rotation_deg.median,
@@ -256,4 +539,226 @@ pub fn markdown_tables(summaries: &[EvalSummary]) -> String {
         ));
     }
     out
+}
+
+/// Reads summaries back from a JSON file: this module's `summary.json` (a list of
+/// [`EvalSummary`]), one summary, or the classical peers' `summary.json` (an object whose
+/// `methods` list holds summaries with extra keys, which are ignored). A directory means
+/// its `summary.json`.
+pub fn read_summaries(path: &Path) -> Result<Vec<EvalSummary>, TrainerError> {
+    let file = if path.is_dir() {
+        path.join("summary.json")
+    } else {
+        path.to_path_buf()
+    };
+    let text = std::fs::read_to_string(&file).map_err(|source| TrainerError::Io {
+        path: file.clone(),
+        source,
+    })?;
+    let bad = |e: serde_json::Error| TrainerError::Data {
+        reason: format!("{} is not an evaluation summary: {e}", file.display()),
+    };
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
+    let list = match value {
+        serde_json::Value::Object(mut o) if o.contains_key("methods") => o["methods"].take(),
+        serde_json::Value::Object(o) => {
+            serde_json::Value::Array(vec![serde_json::Value::Object(o)])
+        }
+        other => other,
+    };
+    let summaries: Vec<EvalSummary> = serde_json::from_value(list).map_err(bad)?;
+    if summaries.is_empty() {
+        return Err(TrainerError::Data {
+            reason: format!("{} holds no summary", file.display()),
+        });
+    }
+    Ok(summaries)
+}
+
+/// Appends the summaries read from `paths` (see [`read_summaries`]) to `summaries`,
+/// skipping methods already present (the identity of a peers' file, say). Returns a note
+/// per merged file, naming it and any pair-count mismatch (rows from other pairs are
+/// merged but not comparable).
+pub fn merge_summaries(
+    summaries: &mut Vec<EvalSummary>,
+    paths: &[PathBuf],
+) -> Result<Vec<String>, TrainerError> {
+    let mut notes = Vec::new();
+    let reference = summaries.first().map(|s| s.pairs);
+    for path in paths {
+        let mut merged = Vec::new();
+        for s in read_summaries(path)? {
+            if summaries.iter().any(|t| t.method == s.method) {
+                continue;
+            }
+            if let Some(n) = reference
+                && n != s.pairs
+            {
+                notes.push(format!(
+                    "warning: {} has {} pairs for {}, this evaluation {n}",
+                    path.display(),
+                    s.pairs,
+                    s.method
+                ));
+            }
+            merged.push(s.method.clone());
+            summaries.push(s);
+        }
+        notes.push(format!(
+            "merged from {}: {}",
+            path.display(),
+            merged.join(", ")
+        ));
+    }
+    Ok(notes)
+}
+
+/// A trained network with the configuration it was trained with.
+pub struct TrainedModel {
+    /// The network, on libtorch's default device.
+    pub net: FeatureNetwork,
+    /// The training configuration (method, components, input size, pipeline settings).
+    pub config: TrainConfig,
+    /// The weights file it was read from.
+    pub weights: PathBuf,
+}
+
+/// Loads a trained network and its training configuration from `path`, one of:
+/// `default` (the embedded default model); a run directory (`checkpoints/latest`); a
+/// checkpoint directory (`network.safetensors`, `state.json`); a model directory or a
+/// weights file with `train-config.toml` beside it (the layout of `models/default/`).
+pub fn load_model(path: &Path) -> Result<TrainedModel, TrainerError> {
+    let (weights, config) = if path.as_os_str() == "default" {
+        (
+            crate::default_model::checkpoint_path()?,
+            crate::default_model::train_config()?,
+        )
+    } else {
+        let dir = if path.is_file() {
+            path.parent().map(Path::to_path_buf).unwrap_or_default()
+        } else if path.is_dir() {
+            checkpoint::latest(path)?.unwrap_or_else(|| path.to_path_buf())
+        } else {
+            return Err(TrainerError::Data {
+                reason: format!("model {} does not exist", path.display()),
+            });
+        };
+        let weights = if path.is_file() {
+            path.to_path_buf()
+        } else {
+            dir.join("network.safetensors")
+        };
+        let config = if dir.join("state.json").is_file() {
+            checkpoint::read_state(&dir)?.config
+        } else if dir.join("train-config.toml").is_file() {
+            TrainConfig::from_toml_file(&dir.join("train-config.toml"))?
+        } else {
+            return Err(TrainerError::Data {
+                reason: format!(
+                    "{} has neither state.json nor train-config.toml: the training \
+                     configuration of the model is unknown",
+                    dir.display()
+                ),
+            });
+        };
+        (weights, config)
+    };
+    let net = FeatureNetwork::load(&weights, anchorreg_network::default_device())?;
+    Ok(TrainedModel {
+        net,
+        config,
+        weights,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(i: usize, r: f64, t: f64, failed: bool) -> PairRecord {
+        PairRecord {
+            sequence: Some("scene-0000".into()),
+            i,
+            j: i + 20,
+            error: PoseErrorJson {
+                rotation_deg: r,
+                translation_cm: t,
+            },
+            chamfer_m: Some(0.01),
+            correspondences: None,
+            confidence: 0.5,
+            seconds: 0.25,
+            failed: failed.then(|| "kernel".into()),
+        }
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("anchorreg-eval-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn summaries_and_records_read_back_what_was_written() {
+        let records = vec![record(0, 1.0, 2.0, false), record(20, 30.0, 40.0, true)];
+        let summary = summarize_records("ours", &records).unwrap();
+        assert_eq!(summary.failures, 1);
+        let json = serde_json::to_string(&vec![summary.clone()]).unwrap();
+        let back: Vec<EvalSummary> = serde_json::from_str(&json).unwrap();
+        assert_eq!(back[0].pose, summary.pose);
+        assert_eq!(back[0].failures, 1);
+        let json = serde_json::to_string(&records).unwrap();
+        let back: Vec<PairRecord> = serde_json::from_str(&json).unwrap();
+        assert_eq!(back[1].failed.as_deref(), Some("kernel"));
+        assert_eq!(back[0].sequence.as_deref(), Some("scene-0000"));
+        approx::assert_relative_eq!(back[1].error.translation_cm, 40.0);
+    }
+
+    #[test]
+    fn a_peers_summary_merges_without_its_duplicate_identity_row() {
+        let dir = scratch("peers");
+        let ours = summarize_records("ours", &[record(0, 1.0, 2.0, false)]).unwrap();
+        let identity = summarize_records("identity", &[record(0, 3.0, 9.0, false)]).unwrap();
+        let mut peer = serde_json::to_value(&identity).unwrap();
+        let mut sift = serde_json::to_value(&ours).unwrap();
+        sift["method"] = "sift_ransac".into();
+        sift["seconds_per_pair_median"] = 0.1.into();
+        sift["failures"] = 0.into();
+        peer["method"] = "identity".into();
+        let file = serde_json::json!({
+            "schema": "anchorreg-peers/1", "size": 128, "methods": [peer, sift]
+        });
+        std::fs::write(dir.join("summary.json"), file.to_string()).unwrap();
+        let mut table = vec![ours, identity];
+        let notes = merge_summaries(&mut table, std::slice::from_ref(&dir)).unwrap();
+        assert_eq!(
+            table.iter().map(|s| s.method.as_str()).collect::<Vec<_>>(),
+            ["ours", "identity", "sift_ransac"]
+        );
+        assert!(notes[0].contains("sift_ransac"), "{notes:?}");
+        assert!(markdown_tables(&table).contains("| sift_ransac | 1 | 0 |"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn unreadable_summaries_name_the_file() {
+        let dir = scratch("bad");
+        let err = read_summaries(&dir).unwrap_err().to_string();
+        assert!(err.contains("summary.json"), "{err}");
+        std::fs::write(dir.join("summary.json"), "{\"methods\": [{\"pairs\": 3}]}").unwrap();
+        let err = read_summaries(&dir).unwrap_err().to_string();
+        assert!(err.contains("not an evaluation summary"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_missing_model_is_a_clear_error() {
+        let err = load_model(Path::new("/nonexistent/anchorreg-model"))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("/nonexistent/anchorreg-model"), "{err}");
+    }
 }
