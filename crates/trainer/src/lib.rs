@@ -1,6 +1,7 @@
 //! The anchorreg pipeline over libtorch: it joins the hand-written kernels of the
 //! geometry and matching crates to the network's autograd graph through [`bridge`].
 
+pub mod ablate;
 pub mod adam;
 pub mod baselines;
 pub mod bridge;

@@ -1,0 +1,128 @@
+//! `anchorreg-ablate`: trains every variant of the paper's ablation and baseline table
+//! with the same seed, data and step budget, evaluates each on the same pairs and writes
+//! the table (`OUT/ablation.md`, `OUT/ablation.json`). Resumable: run it again and it
+//! continues the unfinished runs and reuses finished evaluations.
+//!
+//! ```text
+//! anchorreg-ablate --config configs/cpu.toml --out runs/ablate [--steps 150] [--warmup 25]
+//!                  [--variants ours,ours-gc,...] [--heldout-scenes 10] [--heldout-frames 61]
+//!                  [--sun3d DIR] [--sun3d-peers FILE...] [--heldout-peers FILE...]
+//!                  [--no-test-time] [--device cpu|cuda] [--no-progress]
+//! ```
+
+use std::path::PathBuf;
+
+use anchorreg_trainer::TrainConfig;
+use anchorreg_trainer::ablate::{
+    AblationOptions, DEFAULT_STEPS, DEFAULT_WARMUP, ExtraSet, HeldoutSpec, VARIANTS, markdown,
+    run_ablation, variant,
+};
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+
+/// Trains and evaluates the ablation variants.
+#[derive(Debug, Parser)]
+#[command(name = "anchorreg-ablate", version)]
+struct Args {
+    /// The base configuration every variant derives from.
+    #[arg(long, default_value = "configs/cpu.toml")]
+    config: PathBuf,
+    /// Output directory (one run directory per variant, the held-out set, the tables).
+    #[arg(long, default_value = "runs/ablate")]
+    out: PathBuf,
+    /// Training steps per variant.
+    #[arg(long, default_value_t = DEFAULT_STEPS)]
+    steps: usize,
+    /// Anchor warm-up steps (training steps of anchor learning only) of the Ours variants.
+    #[arg(long, default_value_t = DEFAULT_WARMUP)]
+    warmup: usize,
+    /// Comma-separated variants (slugs or table names); default: all nine.
+    #[arg(long, value_delimiter = ',')]
+    variants: Vec<String>,
+    /// Scenes of the held-out rendered set.
+    #[arg(long, default_value_t = 10)]
+    heldout_scenes: usize,
+    /// Frames per held-out scene (pairs frames[::gap] with the base configuration's gap).
+    #[arg(long, default_value_t = 61)]
+    heldout_frames: usize,
+    /// Summaries merged as reference rows of the held-out table (missing ones skipped).
+    #[arg(long, num_args = 1..)]
+    heldout_peers: Vec<PathBuf>,
+    /// A real sequence evaluated with sliding pairs (k, k + 20) beside the held-out set.
+    #[arg(long)]
+    sun3d: Option<PathBuf>,
+    /// Frames between the two frames of a pair of `--sun3d`.
+    #[arg(long, default_value_t = 20)]
+    sun3d_gap: usize,
+    /// Summaries merged as reference rows of the `--sun3d` table (missing ones skipped).
+    #[arg(long, num_args = 1..)]
+    sun3d_peers: Vec<PathBuf>,
+    /// Evaluate the Ours variants with the training-time path only.
+    #[arg(long)]
+    no_test_time: bool,
+    /// `cpu`, `cuda` or `auto`.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// No progress bar.
+    #[arg(long)]
+    no_progress: bool,
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let base = TrainConfig::from_toml_file(&args.config)
+        .with_context(|| format!("reading the base configuration {}", args.config.display()))?;
+    let variants = if args.variants.is_empty() {
+        VARIANTS.to_vec()
+    } else {
+        args.variants
+            .iter()
+            .map(|k| variant(k.trim()))
+            .collect::<Result<Vec<_>, _>>()?
+    };
+    let device = match args.device.as_str() {
+        "cpu" => tch::Device::Cpu,
+        "cuda" if tch::Cuda::is_available() => tch::Device::Cuda(0),
+        "cuda" => bail!("--device cuda: libtorch sees no CUDA device"),
+        "auto" => tch::Device::cuda_if_available(),
+        other => bail!("--device must be cpu, cuda or auto, got {other:?}"),
+    };
+    let extra = args
+        .sun3d
+        .iter()
+        .map(|dir| ExtraSet {
+            name: dir
+                .file_name()
+                .map_or("real".into(), |n| n.to_string_lossy().into_owned()),
+            dir: dir.clone(),
+            gap: args.sun3d_gap,
+            references: args.sun3d_peers.clone(),
+        })
+        .collect();
+    let options = AblationOptions {
+        heldout: HeldoutSpec {
+            scenes: args.heldout_scenes,
+            frames: args.heldout_frames,
+            gap: base.data.frame_gap,
+        },
+        base,
+        out: args.out.clone(),
+        steps: args.steps,
+        warmup: args.warmup,
+        variants,
+        heldout_references: args.heldout_peers,
+        extra,
+        test_time: !args.no_test_time,
+        progress: !args.no_progress,
+        device,
+    };
+    let report =
+        run_ablation(&options).with_context(|| format!("ablation in {}", args.out.display()))?;
+    println!("{}", markdown(&report));
+    println!(
+        "wrote {} and {}",
+        args.out.join("ablation.md").display(),
+        args.out.join("ablation.json").display()
+    );
+    Ok(())
+}

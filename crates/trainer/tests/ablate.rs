@@ -1,0 +1,124 @@
+//! The ablation end to end on a tiny budget: two variants (one of the paper's method, one
+//! SyncMatch baseline) train two steps each at 64x64, are evaluated on a rendered held-out
+//! set, and a second run resumes without training or evaluating again.
+
+use std::path::PathBuf;
+
+use anchorreg_trainer::ablate::{AblationOptions, HeldoutSpec, run_ablation, variant};
+use anchorreg_trainer::train::log::read_steps;
+use anchorreg_trainer::{Method, TrainConfig};
+
+fn tiny_config() -> TrainConfig {
+    let mut config = TrainConfig::cpu();
+    config.data.image_size = 64;
+    config.data.views = 3;
+    config.data.frame_gap = 8;
+    config.data.synthetic_scenes = 2;
+    config.data.synthetic_frames = 20;
+    config.data.synthetic_dir = "/nonexistent/anchorreg-test-synthetic".into();
+    config.pipeline.inner_iterations = 2;
+    config.pipeline.coarse_sinkhorn_iterations = 20;
+    config.pipeline.fine_sinkhorn_iterations = 10;
+    config.pipeline.max_anchors = 12;
+    config.pipeline.universe_size = 32;
+    config
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("anchorreg-ablate-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn two_variants_train_evaluate_and_resume() {
+    let out = scratch("e2e");
+    let missing = out.join("no-such-peers/summary.json");
+    let options = AblationOptions {
+        base: tiny_config(),
+        out: out.clone(),
+        steps: 2,
+        warmup: 0,
+        variants: vec![variant("ours-gc").unwrap(), variant("syncm").unwrap()],
+        heldout: HeldoutSpec {
+            scenes: 1,
+            frames: 17,
+            gap: 8,
+        },
+        heldout_references: vec![missing.clone()],
+        extra: Vec::new(),
+        test_time: true,
+        progress: false,
+        device: tch::Device::Cpu,
+    };
+    let report = run_ablation(&options).unwrap();
+    assert!(out.join("heldout/manifest.json").is_file());
+    assert_eq!(report.training.len(), 2);
+    for (name, trained) in &report.training {
+        assert_eq!(trained.steps, 2, "{name}");
+        assert!(trained.train_seconds > 0.0, "{name}");
+    }
+    let table = &report.tables[0];
+    assert_eq!(table.pairs, 2);
+    let rows: Vec<(&str, &str)> = table
+        .rows
+        .iter()
+        .map(|r| (r.variant.as_str(), r.path.as_str()))
+        .collect();
+    assert_eq!(
+        rows,
+        [
+            ("Ours-GC", "training"),
+            ("SyncM", "training"),
+            ("Ours-GC", "test-time"),
+            ("identity", "reference"),
+        ]
+    );
+    for row in &table.rows {
+        assert_eq!(row.summary.pairs, 2);
+        assert!(row.summary.pose.rotation_deg.mean.is_finite());
+    }
+    assert!(table.notes.iter().any(|n| n.contains("not found")));
+    let md = std::fs::read_to_string(out.join("ablation.md")).unwrap();
+    assert!(md.contains("| SyncM | training |"), "{md}");
+    assert!(md.contains("R 45°") && md.contains("t 25 cm"), "{md}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("ablation.json")).unwrap()).unwrap();
+    assert_eq!(json["schema"], "anchorreg-ablation/1");
+    // The SyncMatch run trained the baseline, not the paper's method.
+    let syncm = out.join("syncm/config.toml");
+    let config = TrainConfig::from_toml_file(&syncm).unwrap();
+    assert_eq!(config.method, Method::SyncMatch);
+    assert!(!config.components.distance_embedding);
+
+    // At the budget: nothing is trained again, and the cached evaluations give the same table.
+    let steps_before = read_steps(&out.join("ours-gc/steps.jsonl")).unwrap().len();
+    let again = run_ablation(&options).unwrap();
+    assert_eq!(
+        read_steps(&out.join("ours-gc/steps.jsonl")).unwrap().len(),
+        steps_before
+    );
+    let means = |r: &anchorreg_trainer::ablate::AblationReport| {
+        r.tables[0]
+            .rows
+            .iter()
+            .map(|row| row.summary.pose.translation_cm.mean)
+            .collect::<Vec<_>>()
+    };
+    for (a, b) in means(&again).iter().zip(means(&report)) {
+        // Read back from the JSON cache: equal up to the last bit of the decimal text.
+        approx::assert_relative_eq!(*a, b, max_relative = 1e-12);
+    }
+
+    // A larger budget resumes the runs from their checkpoints.
+    let resumed = run_ablation(&AblationOptions {
+        steps: 3,
+        variants: vec![variant("syncm").unwrap()],
+        ..options
+    })
+    .unwrap();
+    assert_eq!(resumed.training[0].1.steps, 3);
+    let steps = read_steps(&out.join("syncm/steps.jsonl")).unwrap();
+    assert_eq!(steps.iter().map(|s| s.step).collect::<Vec<_>>(), [0, 1, 2]);
+    std::fs::remove_dir_all(&out).unwrap();
+}
