@@ -53,6 +53,27 @@ enum Command {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Register your own frames, a dataset pair or a sequence (`anchorreg register`,
+    /// release build).
+    Register {
+        /// Arguments of `anchorreg register` (e.g. `--dataset DIR --frames 0 20`).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+    /// Train and evaluate the paper's ablation and baseline variants (`anchorreg-ablate`,
+    /// release build): the table in `runs/ablate/ablation.md`.
+    Ablate {
+        /// Arguments of `anchorreg-ablate` (e.g. `--steps 150 --variants ours,ours-gc`).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+    /// Render a small scene, register it with the default model beside SyncMatch and the
+    /// identity, write a PLY and a PNG (`anchorreg-demo`, release build).
+    Demo {
+        /// Arguments of `anchorreg-demo` (e.g. `--out out/demo`).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Render synthetic RGB-D scenes in the 3DMatch layout.
     Render {
         /// Arguments of `anchorreg-render` (e.g. `--scenes 4 --frames 100 --out DIR`).
@@ -88,7 +109,10 @@ fn main() -> Result<()> {
         } => tasks::bench(&which, &criterion_args),
         Command::Render { args } => tasks::render(&args),
         Command::Eval { args } => tasks::run_trainer_binary("anchorreg-eval", &args),
+        Command::Register { args } => tasks::register(&args),
         Command::Train { args } => tasks::run_trainer_binary("anchorreg-train", &args),
+        Command::Ablate { args } => tasks::run_trainer_binary("anchorreg-ablate", &args),
+        Command::Demo { args } => tasks::run_trainer_binary("anchorreg-demo", &args),
     }
 }
 

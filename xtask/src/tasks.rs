@@ -149,3 +149,10 @@ pub fn run_trainer_binary(binary: &str, args: &[String]) -> Result<()> {
     command.args(args);
     run(command, binary)
 }
+
+/// `anchorreg register ARGS` (release build) with the libtorch environment.
+pub fn register(args: &[String]) -> Result<()> {
+    let mut full = vec!["register".to_string()];
+    full.extend_from_slice(args);
+    run_trainer_binary("anchorreg", &full)
+}

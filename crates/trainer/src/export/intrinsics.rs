@@ -121,6 +121,19 @@ pub fn read_intrinsics(path: &Path) -> Result<CameraIntrinsics, TrainerError> {
 }
 
 /// Parses the text of an intrinsics file; `path` names it in errors.
+///
+/// ```
+/// use std::path::Path;
+/// use anchorreg_trainer::export::intrinsics::parse_intrinsics;
+///
+/// let json = r#"{"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}"#;
+/// let camera = parse_intrinsics(json, Path::new("camera.json"))?.camera(640, 480)?;
+/// approx::assert_relative_eq!(camera.fx, 525.0);
+/// let k = "525 0 319.5\n0 525 239.5\n0 0 1\n"; // a 3x3 K reads the same
+/// assert_eq!(parse_intrinsics(k, Path::new("K.txt"))?.camera(640, 480)?, camera);
+/// assert!(parse_intrinsics("nan 525 319.5 239.5", Path::new("bad.txt")).is_err());
+/// # Ok::<(), anchorreg_trainer::TrainerError>(())
+/// ```
 pub fn parse_intrinsics(text: &str, path: &Path) -> Result<CameraIntrinsics, TrainerError> {
     let bad = |reason: String| TrainerError::Intrinsics {
         path: path.to_path_buf(),
