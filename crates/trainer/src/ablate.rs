@@ -300,24 +300,37 @@ pub fn ensure_heldout(
     seed: u64,
     size: u32,
 ) -> Result<(), TrainerError> {
-    let base = seed ^ HELDOUT_SALT;
+    ensure_rendered(dir, seed ^ HELDOUT_SALT, spec.scenes, spec.frames, size)
+}
+
+/// Renders `scenes` synthetic scenes of `frames` frames at `size` x `size` pixels into
+/// `dir` in the layout of `anchorreg-render` (`scene-XXXX/` sequence directories and
+/// `manifest.json`, scene `i` seeded by `scene_seed(base_seed, i)`), unless the manifest
+/// there already describes exactly that set.
+pub fn ensure_rendered(
+    dir: &Path,
+    base_seed: u64,
+    scenes: usize,
+    frames: usize,
+    size: u32,
+) -> Result<(), TrainerError> {
     if let Ok(m) = RenderManifest::read(dir)
-        && m.seed == base
+        && m.seed == base_seed
         && m.width == size
-        && m.scenes.len() == spec.scenes
-        && m.scenes.iter().all(|s| s.frames == spec.frames)
+        && m.scenes.len() == scenes
+        && m.scenes.iter().all(|s| s.frames == frames)
     {
         return Ok(());
     }
     let data = |e: anchorreg_rgbd::RgbdError| TrainerError::Data {
-        reason: format!("rendering the held-out set into {}: {e}", dir.display()),
+        reason: format!("rendering scenes into {}: {e}", dir.display()),
     };
     let settings = RenderSettings::square(size).map_err(data)?;
     let config = SequenceConfig::for_image(size, size);
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let mut manifest = RenderManifest {
-        generator: format!("anchorreg-ablate {}", env!("CARGO_PKG_VERSION")),
-        seed: base,
+        generator: format!("anchorreg-trainer {}", env!("CARGO_PKG_VERSION")),
+        seed: base_seed,
         width: size,
         height: size,
         camera: settings.camera,
@@ -325,27 +338,50 @@ pub fn ensure_heldout(
         depth_range: [settings.min_depth, settings.max_depth],
         fps: config.trajectory.fps,
         textures: None,
-        scenes: Vec::with_capacity(spec.scenes),
+        scenes: Vec::with_capacity(scenes),
     };
-    for i in 0..spec.scenes {
+    for i in 0..scenes {
         let name = format!("scene-{i:04}");
-        let seed = scene_seed(base, i as u64);
-        let sequence = SyntheticSequence::generate(seed, spec.frames, &settings, &config, None)
-            .map_err(data)?;
+        let seed = scene_seed(base_seed, i as u64);
+        let sequence =
+            SyntheticSequence::generate(seed, frames, &settings, &config, None).map_err(data)?;
         let writer = SequenceWriter::create(&dir.join(&name), &settings.camera).map_err(data)?;
-        for k in 0..spec.frames {
+        for k in 0..frames {
             writer
                 .write_frame(k, &sequence.frame(k).map_err(data)?)
                 .map_err(data)?;
         }
-        manifest.scenes.push(SceneEntry {
-            name,
-            seed,
-            frames: spec.frames,
-        });
+        manifest.scenes.push(SceneEntry { name, seed, frames });
     }
     manifest.write(dir).map_err(data)?;
     Ok(())
+}
+
+/// Copies a trained variant's latest checkpoint of `run_dir` into `dest` in the layout of
+/// `models/default/` (`network.safetensors`, `network.json`, `train-config.toml`), which
+/// [`crate::eval::load_model`] reads. Returns the step of the copied checkpoint.
+pub fn export_model(run_dir: &Path, dest: &Path) -> Result<usize, TrainerError> {
+    let latest = checkpoint::latest(run_dir)?.ok_or_else(|| TrainerError::Data {
+        reason: format!("{} holds no checkpoint to export", run_dir.display()),
+    })?;
+    let state = checkpoint::read_state(&latest)?;
+    std::fs::create_dir_all(dest).map_err(io(dest))?;
+    for name in ["network.safetensors", "network.json"] {
+        let from = latest.join(name);
+        let bytes = std::fs::read(&from).map_err(io(&from))?;
+        write_atomic(&dest.join(name), &bytes)?;
+    }
+    let header = format!(
+        "# {} trained for {} steps by anchorreg-ablate (run {}).\n",
+        crate::baselines::method_name(state.config.method),
+        state.step,
+        run_dir.display()
+    );
+    write_atomic(
+        &dest.join("train-config.toml"),
+        (header + &state.config.to_toml()).as_bytes(),
+    )?;
+    Ok(state.step)
 }
 
 /// The pairs of an evaluation set, loaded: `(sequence name, i, j, frames)`.

@@ -6,16 +6,18 @@
 //! ```text
 //! anchorreg-ablate --config configs/cpu.toml --out runs/ablate [--steps 150] [--warmup 25]
 //!                  [--variants ours,ours-gc,...] [--heldout-scenes 10] [--heldout-frames 61]
-//!                  [--sun3d DIR] [--sun3d-peers FILE...] [--heldout-peers FILE...]
+//!                  [--sun3d DIR | --no-sun3d] [--sun3d-gap 20] [--sun3d-peers FILE...]
+//!                  [--heldout-peers FILE...]
 //!                  [--no-test-time] [--device cpu|cuda] [--no-progress]
+//!                  [--export SLUG=DIR]...
 //! ```
 
 use std::path::PathBuf;
 
 use anchorreg_trainer::TrainConfig;
 use anchorreg_trainer::ablate::{
-    AblationOptions, DEFAULT_STEPS, DEFAULT_WARMUP, ExtraSet, HeldoutSpec, VARIANTS, markdown,
-    run_ablation, variant,
+    AblationOptions, DEFAULT_STEPS, DEFAULT_WARMUP, ExtraSet, HeldoutSpec, VARIANTS, export_model,
+    markdown, run_ablation, variant,
 };
 use anyhow::{Context, Result, bail};
 use clap::Parser;
@@ -48,14 +50,23 @@ struct Args {
     /// Summaries merged as reference rows of the held-out table (missing ones skipped).
     #[arg(long, num_args = 1..)]
     heldout_peers: Vec<PathBuf>,
-    /// A real sequence evaluated with sliding pairs (k, k + 20) beside the held-out set.
+    /// A real sequence evaluated with sliding pairs (k, k + gap) beside the held-out set,
+    /// where the directory exists.
+    #[arg(long, default_value = "../shared/data/sun3d-office-fragment")]
+    sun3d: PathBuf,
+    /// Leave the real sequence out.
     #[arg(long)]
-    sun3d: Option<PathBuf>,
+    no_sun3d: bool,
     /// Frames between the two frames of a pair of `--sun3d`.
     #[arg(long, default_value_t = 20)]
     sun3d_gap: usize,
-    /// Summaries merged as reference rows of the `--sun3d` table (missing ones skipped).
-    #[arg(long, num_args = 1..)]
+    /// Summaries merged as reference rows of the `--sun3d` table (missing ones skipped);
+    /// by default the classical peers' run on the same pairs at 128 px.
+    #[arg(
+        long,
+        num_args = 1..,
+        default_value = "out/peers/sun3d-sl20-128/summary.json"
+    )]
     sun3d_peers: Vec<PathBuf>,
     /// Evaluate the Ours variants with the training-time path only.
     #[arg(long)]
@@ -66,6 +77,10 @@ struct Args {
     /// No progress bar.
     #[arg(long)]
     no_progress: bool,
+    /// After the run, copy a variant's final checkpoint into a model directory
+    /// (`SLUG=DIR`, e.g. `syncm=models/syncmatch`); repeatable.
+    #[arg(long)]
+    export: Vec<String>,
 }
 
 fn main() -> Result<()> {
@@ -87,9 +102,9 @@ fn main() -> Result<()> {
         "auto" => tch::Device::cuda_if_available(),
         other => bail!("--device must be cpu, cuda or auto, got {other:?}"),
     };
-    let extra = args
-        .sun3d
-        .iter()
+    let real = (!args.no_sun3d && args.sun3d.is_dir()).then_some(&args.sun3d);
+    let extra = real
+        .into_iter()
         .map(|dir| ExtraSet {
             name: dir
                 .file_name()
@@ -116,6 +131,14 @@ fn main() -> Result<()> {
         progress: !args.no_progress,
         device,
     };
+    let exports = args
+        .export
+        .iter()
+        .map(|e| match e.split_once('=') {
+            Some((slug, dir)) => Ok((variant(slug.trim())?, PathBuf::from(dir))),
+            None => bail!("--export takes SLUG=DIR, got {e:?}"),
+        })
+        .collect::<Result<Vec<_>>>()?;
     let report =
         run_ablation(&options).with_context(|| format!("ablation in {}", args.out.display()))?;
     println!("{}", markdown(&report));
@@ -124,5 +147,10 @@ fn main() -> Result<()> {
         args.out.join("ablation.md").display(),
         args.out.join("ablation.json").display()
     );
+    for (v, dir) in exports {
+        let step = export_model(&args.out.join(v.slug), &dir)
+            .with_context(|| format!("exporting {} into {}", v.name, dir.display()))?;
+        println!("exported {} (step {step}) to {}", v.name, dir.display());
+    }
     Ok(())
 }
