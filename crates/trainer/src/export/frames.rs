@@ -8,11 +8,12 @@
 //! A missing file is [`TrainerError::Io`], an undecodable image or the wrong pixel format
 //! (8-bit or multi-channel depth, 16-bit colour) [`TrainerError::BadImage`], a depth image
 //! without a valid pixel [`TrainerError::EmptyDepth`]; each names the file.
+//! [`load_sequence_frame`] gives a dataset's frames the same errors.
 
 use std::path::{Path, PathBuf};
 
 use anchorreg_rgbd::loaders::image_io::{depth_to_metres, read_color, read_depth};
-use anchorreg_rgbd::{RgbdError, RgbdFrame};
+use anchorreg_rgbd::{RgbdError, RgbdFrame, Sequence};
 
 use super::intrinsics::CameraIntrinsics;
 use crate::TrainerError;
@@ -44,11 +45,45 @@ fn image_error(e: RgbdError, path: &Path) -> TrainerError {
     match e {
         RgbdError::Io { path, source } => TrainerError::Io { path, source },
         RgbdError::BadImage { path, reason } => TrainerError::BadImage { path, reason },
+        RgbdError::SizeMismatch {
+            path,
+            expected,
+            found,
+        } => TrainerError::BadImage {
+            path,
+            reason: format!(
+                "{}x{} pixels, the sequence's camera is {}x{}",
+                found.0, found.1, expected.0, expected.1
+            ),
+        },
         other => TrainerError::BadImage {
             path: path.to_path_buf(),
             reason: other.to_string(),
         },
     }
+}
+
+/// Frame `k` (a position in the sequence, from 0) of a dataset opened by the rgbd
+/// loaders, with this module's typed errors: [`TrainerError::FrameOutOfRange`],
+/// [`TrainerError::Io`] and [`TrainerError::BadImage`] naming the file, and
+/// [`TrainerError::EmptyDepth`] for depth without a valid pixel.
+pub fn load_sequence_frame(sequence: &Sequence, k: usize) -> Result<RgbdFrame, TrainerError> {
+    let Some(entry) = sequence.entries().get(k) else {
+        return Err(TrainerError::FrameOutOfRange {
+            index: k,
+            len: sequence.len(),
+            dataset: sequence.root().to_path_buf(),
+        });
+    };
+    let frame = sequence
+        .load(k)
+        .map_err(|e| image_error(e, &entry.depth_path))?;
+    if !frame.depth.iter().any(|&z| z > 0.0 && z.is_finite()) {
+        return Err(TrainerError::EmptyDepth {
+            path: entry.depth_path.clone(),
+        });
+    }
+    Ok(frame)
 }
 
 /// Reads a frame: depth and colour, checked against each other and the intrinsics. The

@@ -14,7 +14,9 @@ use anchorreg_rgbd::loaders::{Sequence, scannet, threedmatch, tum};
 use anchorreg_rgbd::{FramePair, RgbdFrame};
 use anchorreg_trainer::TrainerError;
 use anchorreg_trainer::default_model;
-use anchorreg_trainer::export::frames::{DEFAULT_DEPTH_UNITS_PER_METRE, FrameFiles, load_frame};
+use anchorreg_trainer::export::frames::{
+    DEFAULT_DEPTH_UNITS_PER_METRE, FrameFiles, load_frame, load_sequence_frame,
+};
 use anchorreg_trainer::export::intrinsics::{CameraIntrinsics, read_intrinsics};
 use anchorreg_trainer::export::ply::PlyOptions;
 use anchorreg_trainer::export::report::{
@@ -279,8 +281,8 @@ fn read_pair(args: &RegisterArgs) -> Result<(FramePair, FrameJson, FrameJson, f6
             bail!("--dataset needs --frames I J (a pair) or --sequence");
         };
         let (i, j) = (frames[0], frames[1]);
-        let source = load_dataset_frame(&sequence, i).context("cannot read the source frame")?;
-        let target = load_dataset_frame(&sequence, j).context("cannot read the target frame")?;
+        let source = load_sequence_frame(&sequence, i).context("cannot read the source frame")?;
+        let target = load_sequence_frame(&sequence, j).context("cannot read the target frame")?;
         let (sj, tj) = (frame_json(&source, Some(i)), frame_json(&target, Some(j)));
         let pair = FramePair { source, target };
         return Ok((pair, sj, tj, clock.elapsed().as_secs_f64()));
@@ -333,11 +335,19 @@ fn open_dataset(args: &RegisterArgs) -> Result<Sequence> {
         })
         .context("cannot open the dataset");
     }
-    if args.depth_scale.is_some() && args.layout != Layout::Tum {
-        bail!(
-            "--depth-scale applies to frame files and TUM; the {:?} layout fixes millimetres",
-            args.layout
-        );
+    if args.layout != Layout::Tum {
+        if args.depth_scale.is_some() {
+            bail!(
+                "--depth-scale applies to frame files and TUM; the {:?} layout fixes millimetres",
+                args.layout
+            );
+        }
+        if args.intrinsics.is_some() {
+            bail!(
+                "--intrinsics applies to frame files and TUM; the {:?} layout has its own",
+                args.layout
+            );
+        }
     }
     let context = || format!("cannot open {} as {:?}", dir.display(), args.layout);
     Ok(match args.layout {
@@ -368,30 +378,15 @@ fn open_dataset(args: &RegisterArgs) -> Result<Sequence> {
                 }
                 options.depth_scale = 1.0 / units;
             }
-            tum::open(dir, &options).with_context(context)?
+            let sequence = tum::open(dir, &options).with_context(context)?;
+            if let Some(path) = &args.intrinsics {
+                // The loader takes no image size: check one the file states here.
+                let camera = sequence.camera();
+                read_intrinsics(path)?.camera(camera.width, camera.height)?;
+            }
+            sequence
         }
     })
-}
-
-/// Frame `k` of a sequence, with typed errors for a position out of range and for depth
-/// without a valid pixel.
-fn load_dataset_frame(sequence: &Sequence, k: usize) -> Result<RgbdFrame, TrainerError> {
-    if k >= sequence.len() {
-        return Err(TrainerError::FrameOutOfRange {
-            index: k,
-            len: sequence.len(),
-            dataset: sequence.root().to_path_buf(),
-        });
-    }
-    let frame = sequence.load(k).map_err(|e| TrainerError::Data {
-        reason: format!("frame {k} of {}: {e}", sequence.root().display()),
-    })?;
-    if !frame.depth.iter().any(|&z| z > 0.0 && z.is_finite()) {
-        return Err(TrainerError::EmptyDepth {
-            path: sequence.entries()[k].depth_path.clone(),
-        });
-    }
-    Ok(frame)
 }
 
 /// The JSON summary of a registered sequence.
@@ -527,7 +522,7 @@ fn run_sequence(args: &RegisterArgs, clock: Instant) -> Result<()> {
     let result = register_frames(
         &registrar,
         positions.len(),
-        |k| load_dataset_frame(&sequence, positions[k]),
+        |k| load_sequence_frame(&sequence, positions[k]),
         |edge| {
             bar.set_message(format!(
                 "{}->{} confidence {:.2}",
