@@ -34,8 +34,9 @@ struct Fixture {
 fn fixture() -> &'static Fixture {
     static FIXTURE: OnceLock<Fixture> = OnceLock::new();
     FIXTURE.get_or_init(|| {
-        let dir =
-            std::env::temp_dir().join(format!("anchorreg-register-cli-{}", std::process::id()));
+        // One folder under cargo's scratch directory, replaced by each run, so runs leave
+        // no trail.
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("register-cli");
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let settings = RenderSettings::square(128).unwrap();
