@@ -119,6 +119,16 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 /// The network and, where known, the configuration it was trained with.
 fn model(args: &Args) -> Result<(FeatureNetwork, Option<TrainConfig>, String)> {
     Ok(match &args.checkpoint {
+        // The test-time path needs no training configuration: a bare weights file will do.
+        Some(path)
+            if args.pipeline == Pipeline::TestTime
+                && path.is_file()
+                && load_model(path).is_err() =>
+        {
+            let net = FeatureNetwork::load(path, anchorreg_network::default_device())
+                .with_context(|| format!("loading the network {}", path.display()))?;
+            (net, None, "ours".to_string())
+        }
         Some(path) => {
             let m = load_model(path)
                 .with_context(|| format!("loading the model {}", path.display()))?;
