@@ -1,11 +1,16 @@
 //! The inner iteration (paper, Pixel Level Matching and Iterative Pose Refinement):
 //! windows around the anchors, the cost `D = -P - eta - gamma`, Sinkhorn, weighted
 //! Kabsch, the GRU update with the SE(3) retraction, and one synchronization step.
+//!
+//! [`match_pair`] and [`update_pose`] are the per-pair pieces of one inner iteration; the
+//! training forward ([`super::forward`]) and the optional test-time inner iterations of
+//! [`crate::register::Registrar`] both call them.
 
 use anchorreg_geometry::sampson::{SampsonOptions, geometric_cost_matrix};
 use anchorreg_geometry::{Se3, So3};
 use anchorreg_matching::coherence::CoherenceBlock;
 use anchorreg_matching::sinkhorn::SinkhornOptions;
+use anchorreg_network::{PoseGru, PoseObservation, gru::pose_input};
 use nalgebra::{Matrix3, Point2, Point3, Vector3};
 use tch::{Kind, Tensor};
 
@@ -13,7 +18,7 @@ use super::anchors::{Anchors, inner};
 use super::clip::PointGrid;
 use crate::TrainerError;
 use crate::bridge::Tape;
-use crate::kernels::{CoherenceOp, KabschOp, SinkhornOp};
+use crate::kernels::{CoherenceOp, KabschOp, RetractOp, SinkhornOp};
 
 /// Scores given to window pixels without depth, so that Sinkhorn sends their mass to the
 /// dustbin.
@@ -267,6 +272,47 @@ pub fn kabsch_pose(tape: &mut Tape, pair: &PairMatch) -> Result<(Tensor, Tensor)
     let t = pose.pop().unwrap_or_default();
     let r = pose.pop().unwrap_or_default();
     Ok((r, t))
+}
+
+/// The pose update of one matched pair in one inner iteration, from its current estimate
+/// `current` (`T_ij`, camera `i` into camera `j`): weighted Kabsch of the soft
+/// correspondences ([`kabsch_pose`]); with the pose block, the GRU step on the Kabsch
+/// pose (its `hidden` state updated in place) and the retraction `T_kabsch * Exp(xi)`.
+/// Returns `(R [3,3], t [3])` on the tape, or `None` where Kabsch fails.
+pub fn update_pose(
+    tape: &mut Tape,
+    gru: &PoseGru,
+    hidden: &mut Tensor,
+    pair: &PairMatch,
+    current: &Se3,
+    pose_block: bool,
+) -> Result<Option<(Tensor, Tensor)>, TrainerError> {
+    let Ok((r, t)) = kabsch_pose(tape, pair) else {
+        return Ok(None);
+    };
+    if !pose_block {
+        return Ok(Some((r, t)));
+    }
+    let kabsch_host = to_se3(&r, &t)?;
+    let (r_prev, t_prev) = from_se3(current);
+    let twist_of = |xi: anchorreg_geometry::Twist| {
+        Tensor::from_slice(&xi.iter().map(|v| *v as f32).collect::<Vec<_>>()).view([1, 6])
+    };
+    let (src, dst, w) = pair.expected();
+    let observation = PoseObservation {
+        source: &src.unsqueeze(0),
+        target: &dst.unsqueeze(0),
+        weights: &w.unsqueeze(0),
+        rotation: &r_prev.unsqueeze(0),
+        translation: &t_prev.unsqueeze(0),
+        current_twist: &twist_of(current.log()),
+        kabsch_delta: &twist_of(current.local(&kabsch_host)),
+    };
+    let update = gru.step(hidden, &pose_input(&observation)?)?;
+    *hidden = update.hidden;
+    let twist = update.twist.squeeze_dim(0);
+    let moved = tape.apply(Box::new(RetractOp::default()), &[&r, &t, &twist])?;
+    Ok(Some((moved[0].shallow_clone(), moved[1].shallow_clone())))
 }
 
 /// A pose tensor pair `(R [3,3], t [3])` on the host.

@@ -14,20 +14,20 @@ use std::time::Instant;
 
 use anchorreg_geometry::Se3;
 use anchorreg_geometry::sync::{PairwisePose, SyncOptions, synchronize};
-use anchorreg_network::{FeatureNetwork, PoseObservation, gru::pose_input};
+use anchorreg_network::FeatureNetwork;
 use tch::{Kind, Tensor};
 
 use crate::TrainerError;
 use crate::bridge::Tape;
 use crate::config::TrainConfig;
-use crate::kernels::{RetractOp, SyncStepOp};
+use crate::kernels::SyncStepOp;
 use crate::losses::{CycleEstimate, cycle_consistency_loss, sequence_weight};
 use anchors::{
     Anchors, coarse_matching, extract_anchors, inner as inner_block, poses_from_anchors,
     refine_anchors,
 };
 use clip::PreparedClip;
-use inner::{PixelSettings, from_se3, kabsch_pose, match_pair, to_se3};
+use inner::{PixelSettings, match_pair, to_se3, update_pose};
 
 /// Seconds spent in each stage of a forward pass.
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
@@ -214,34 +214,16 @@ pub fn forward(
                 let clock = Instant::now();
                 let mut estimates: Vec<(usize, Tensor, Tensor)> = Vec::new();
                 for (p, m) in &matched {
-                    let Ok((r, t)) = kabsch_pose(tape, m) else {
-                        continue;
-                    };
-                    if !config.components.pose_block {
+                    if let Some((r, t)) = update_pose(
+                        tape,
+                        gru,
+                        &mut hidden[*p],
+                        m,
+                        &current[*p],
+                        config.components.pose_block,
+                    )? {
                         estimates.push((*p, r, t));
-                        continue;
                     }
-                    let kabsch_host = to_se3(&r, &t)?;
-                    let (r_prev, t_prev) = from_se3(&current[*p]);
-                    let twist_of = |xi: anchorreg_geometry::Twist| {
-                        Tensor::from_slice(&xi.iter().map(|v| *v as f32).collect::<Vec<_>>())
-                            .view([1, 6])
-                    };
-                    let (src, dst, w) = m.expected();
-                    let observation = PoseObservation {
-                        source: &src.unsqueeze(0),
-                        target: &dst.unsqueeze(0),
-                        weights: &w.unsqueeze(0),
-                        rotation: &r_prev.unsqueeze(0),
-                        translation: &t_prev.unsqueeze(0),
-                        current_twist: &twist_of(current[*p].log()),
-                        kabsch_delta: &twist_of(current[*p].local(&kabsch_host)),
-                    };
-                    let update = gru.step(&hidden[*p], &pose_input(&observation)?)?;
-                    hidden[*p] = update.hidden;
-                    let twist = update.twist.squeeze_dim(0);
-                    let moved = tape.apply(Box::new(RetractOp::default()), &[&r, &t, &twist])?;
-                    estimates.push((*p, moved[0].shallow_clone(), moved[1].shallow_clone()));
                 }
                 // One synchronization step over the views, each pair weighted by its mean
                 // soft-correspondence mass.
