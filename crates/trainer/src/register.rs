@@ -30,18 +30,20 @@ use std::time::Instant;
 use anchorreg_geometry::Se3;
 use anchorreg_geometry::kabsch::kabsch;
 use anchorreg_geometry::sync::{PairwisePose, SyncOptions, synchronize};
-use anchorreg_matching::hard_match::{HardMatchOptions, from_plan};
 use anchorreg_matching::refine::{RefineProblem, soft_argmax};
 use anchorreg_matching::sinkhorn::{SinkhornOptions, SinkhornProblem, sinkhorn};
 use anchorreg_network::{AnchorGeometry, FeatureNetwork};
 use anchorreg_rgbd::preprocess::center_square;
 use anchorreg_rgbd::{Clip, RgbdFrame};
-use nalgebra::Point3;
+use nalgebra::{Point2, Point3};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use crate::TrainerError;
+use crate::bridge::Tape;
+use crate::pipeline::anchors::Anchors;
 use crate::pipeline::clip::{PointGrid, PreparedClip};
+use crate::pipeline::inner::{PixelSettings, match_pair, to_se3, update_pose};
 
 /// Settings of the test-time path.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -64,6 +66,11 @@ pub struct RegistrarConfig {
     pub min_confidence: f64,
     /// Residual (metres) under which a correspondence counts as an inlier of the pose.
     pub inlier_threshold_m: f64,
+    /// Beyond the paper: this many training-time inner iterations (windows around the
+    /// coarse matches, spatial-coherence and geometric costs, window Sinkhorn, weighted
+    /// Kabsch, GRU update) after the paper's pose; 0 (the default) is the paper's path.
+    #[serde(default)]
+    pub inner_iterations: usize,
 }
 
 impl Default for RegistrarConfig {
@@ -78,6 +85,7 @@ impl Default for RegistrarConfig {
             window: 5,
             min_confidence: 0.0,
             inlier_threshold_m: 0.05,
+            inner_iterations: 0,
         }
     }
 }
@@ -108,6 +116,8 @@ pub struct RegistrationTimes {
     pub coarse: f64,
     /// Attention over the fine maps and soft-argmax in the windows.
     pub fine: f64,
+    /// The optional inner iterations (`RegistrarConfig::inner_iterations`).
+    pub inner: f64,
     /// Weighted Kabsch and confidence.
     pub pose: f64,
 }
@@ -197,6 +207,89 @@ fn to_original(frame: &RgbdFrame, grid: usize, u: f64, v: f64) -> [f64; 2] {
     ]
 }
 
+/// Fine Sinkhorn iterations of the optional inner iterations: those of the CPU preset the
+/// default model was trained with.
+pub const INNER_SINKHORN_ITERATIONS: usize = 20;
+/// Scale (px) of the Sampson error in the geometric cost of the inner iterations (the
+/// training configuration's `geometric_scale_px`).
+pub const INNER_GEOMETRIC_SCALE_PX: f64 = 2.0;
+/// Stopping tolerance of the coarse Sinkhorn (relative row-marginal violation); the plan
+/// is computed in `f32`, whose rounding allows no tighter test.
+pub const COARSE_TOLERANCE: f64 = 1e-5;
+
+/// Coarse matching of the two frames: scores `<f_i, f_j> / tau` of the unit descriptors,
+/// Sinkhorn with slack (fast path, `f32`), mutual best matches of the inner block with
+/// plan mass at least `match_threshold` and depth in both cells, strongest first, at most
+/// `max_matches`. Returns `(cell in i, cell in j, plan mass)`.
+fn coarse_matches(
+    descriptors: &Tensor,
+    temperature: f64,
+    dustbin: f64,
+    qi: &PointGrid,
+    qj: &PointGrid,
+    cfg: &RegistrarConfig,
+) -> Result<Vec<(usize, usize, f64)>, TrainerError> {
+    let size = descriptors.size();
+    let flat = descriptors.view([size[0], size[1], -1]);
+    let scores = flat.get(0).transpose(0, 1).matmul(&flat.get(1)) / temperature;
+    let scores = Vec::<f32>::try_from(
+        scores
+            .to_device(tch::Device::Cpu)
+            .to_kind(Kind::Float)
+            .contiguous()
+            .view([-1]),
+    )
+    .map_err(TrainerError::torch("coarse scores to host"))?;
+    let (m, n) = (qi.points.len(), qj.points.len());
+    let problem = SinkhornProblem::new(&scores, m, n, dustbin as f32);
+    let plan = sinkhorn(
+        &problem,
+        &SinkhornOptions::to_tolerance(COARSE_TOLERANCE, cfg.coarse_iterations.max(1)),
+    )
+    .map_err(|e| TrainerError::Kernel {
+        op: "coarse sinkhorn".into(),
+        reason: e.to_string(),
+    })?;
+    let mut matches: Vec<(usize, usize, f64)> = mutual_best(&plan.plan, m, n, cfg.match_threshold)
+        .into_iter()
+        .filter(|&(r, s, _)| qi.valid[r] && qj.valid[s])
+        .collect();
+    matches.sort_by(|a, b| b.2.total_cmp(&a.2));
+    matches.truncate(cfg.max_matches);
+    Ok(matches)
+}
+
+/// Mutual best matches of the inner `m x n` block of an augmented `(m + 1) x (n + 1)`
+/// row-major plan, with value at least `threshold`: `(row, col, value)` in row order.
+/// The dustbins take no part in the maxima (as in SuperGlue), so a diffuse plan still
+/// yields its strongest matches; ties go to the first index. The same matches as
+/// `hard_match::from_plan` with `mutual` and without `slack` on the inner block, in one
+/// row-major pass over the `f32` plan (no inner copy, no strided column scan: at 256 x 256
+/// input the plan has 4097^2 entries).
+fn mutual_best(plan: &[f32], m: usize, n: usize, threshold: f64) -> Vec<(usize, usize, f64)> {
+    let c = n + 1;
+    let mut col_best = vec![(f32::NEG_INFINITY, usize::MAX); n];
+    let mut row_best = Vec::with_capacity(m);
+    for i in 0..m {
+        let mut best = (f32::NEG_INFINITY, usize::MAX);
+        for (j, (&v, cb)) in plan[i * c..i * c + n].iter().zip(&mut col_best).enumerate() {
+            if v > best.0 {
+                best = (v, j);
+            }
+            if v > cb.0 {
+                *cb = (v, i);
+            }
+        }
+        row_best.push(best);
+    }
+    row_best
+        .into_iter()
+        .enumerate()
+        .filter(|&(i, (v, j))| j < n && f64::from(v) >= threshold && col_best[j].1 == i)
+        .map(|(i, (v, j))| (i, j, f64::from(v)))
+        .collect()
+}
+
 impl Registrar {
     /// A registrar over a network.
     pub fn new(net: FeatureNetwork, config: RegistrarConfig) -> Self {
@@ -212,6 +305,16 @@ impl Registrar {
     /// The network.
     pub fn network(&self) -> &FeatureNetwork {
         &self.net
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &RegistrarConfig {
+        &self.config
+    }
+
+    /// Replaces the settings (the network stays).
+    pub fn set_config(&mut self, config: RegistrarConfig) {
+        self.config = config;
     }
 
     /// Registers `source` (frame `i`) to `target` (frame `j`).
@@ -252,57 +355,25 @@ impl Registrar {
         let clock = Instant::now();
         let scalars = self.net.scalars();
         let temperature = scalars.temperature().double_value(&[]);
-        let size = descriptors.size();
-        let flat = descriptors.view([size[0], size[1], -1]);
-        let scores = host(&(flat.get(0).transpose(0, 1).matmul(&flat.get(1)) / temperature))?;
         let (qi, qj) = (&prepared.quarter[0], &prepared.quarter[1]);
-        let (m, n) = (qi.points.len(), qj.points.len());
-        let problem =
-            SinkhornProblem::new(&scores, m, n, scalars.coarse_dustbin().double_value(&[]));
-        let plan = sinkhorn(
-            &problem,
-            &SinkhornOptions::to_tolerance(1e-6, cfg.coarse_iterations),
-        )
-        .map_err(|e| TrainerError::Kernel {
-            op: "coarse sinkhorn".into(),
-            reason: e.to_string(),
-        })?;
-        // Mutual best matches of the inner block: the dustbins take no part in the maxima
-        // (as in SuperGlue), so a diffuse plan still yields its strongest matches.
-        let options = HardMatchOptions {
-            threshold: cfg.match_threshold,
-            mutual: true,
-            slack: false,
-            top_k: None,
-        };
-        let mut matches: Vec<(usize, usize, f64)> = from_plan(&plan.inner_plan(), m, n, &options)
-            .map_err(|e| TrainerError::Kernel {
-                op: "coarse matches".into(),
-                reason: e.to_string(),
-            })?
-            .into_iter()
-            .filter(|h| qi.valid[h.row] && qj.valid[h.col])
-            .map(|h| (h.row, h.col, h.confidence))
-            .collect();
-        matches.sort_by(|a, b| b.2.total_cmp(&a.2));
-        matches.truncate(cfg.max_matches);
+        let matches = coarse_matches(
+            &descriptors,
+            temperature,
+            scalars.coarse_dustbin().double_value(&[]),
+            qi,
+            qj,
+            cfg,
+        )?;
         times.coarse = clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
-        let (hi, hj) = (&prepared.half[0], &prepared.half[1]);
-        let correspondences = if matches.is_empty() {
-            Vec::new()
+        let (correspondences, fine) = if matches.is_empty() {
+            (Vec::new(), None)
         } else {
-            self.refine_matches(
-                &prepared,
-                &backbone.features,
-                &matches,
-                temperature,
-                hi,
-                hj,
-                source,
-                target,
-            )?
+            let fine = self.fine_descriptors(&prepared, &backbone.features, &matches)?;
+            let refined =
+                self.refine_matches(&prepared, &fine, &matches, temperature, source, target)?;
+            (refined, Some(fine))
         };
         times.fine = clock.elapsed().as_secs_f64();
 
@@ -311,8 +382,14 @@ impl Registrar {
             .into_iter()
             .filter(|c| c.confidence >= cfg.min_confidence)
             .collect();
-        let (pose, confidence, inlier_fraction) = self.pose(&kept);
+        let (mut pose, confidence, inlier_fraction) = self.pose(&kept);
         times.pose = clock.elapsed().as_secs_f64();
+
+        if let (true, Some(fine)) = (cfg.inner_iterations > 0, &fine) {
+            let clock = Instant::now();
+            pose = self.inner_iterations(&prepared, fine, &matches, pose)?;
+            times.inner = clock.elapsed().as_secs_f64();
+        }
         Ok(Registration {
             t_ij: Se3Json::from(&pose),
             correspondences: kept,
@@ -322,27 +399,27 @@ impl Registrar {
         })
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn refine_matches(
+    /// The anchors of the distance embedding and of the inner iterations: the strongest
+    /// `max_embedding_anchors` coarse matches.
+    fn anchor_matches<'m>(&self, matches: &'m [(usize, usize, f64)]) -> &'m [(usize, usize, f64)] {
+        &matches[..matches.len().min(self.config.max_embedding_anchors)]
+    }
+
+    /// The fine descriptor maps `[2, D, S/2, S/2]`: `Z` over the full 1/2-resolution map
+    /// (as in training), with the distance embedding measured against the anchor matches.
+    fn fine_descriptors(
         &self,
         prepared: &PreparedClip,
         features: &Tensor,
         matches: &[(usize, usize, f64)],
-        temperature: f64,
-        hi: &PointGrid,
-        hj: &PointGrid,
-        source: &RgbdFrame,
-        target: &RgbdFrame,
-    ) -> Result<Vec<Correspondence>, TrainerError> {
-        let cfg = &self.config;
+    ) -> Result<Tensor, TrainerError> {
         let (qi, qj) = (&prepared.quarter[0], &prepared.quarter[1]);
-        let fine_pixel =
-            |grid: &PointGrid, cell: usize| (2 * (cell % grid.width), 2 * (cell / grid.width));
         let fine = if self.net.attention().uses_distance_embedding() {
-            let k = matches.len().min(cfg.max_embedding_anchors);
+            let anchors = self.anchor_matches(matches);
+            let k = anchors.len();
             let mut points = Vec::with_capacity(2 * k * 3);
             for frame in 0..2 {
-                for &(r, s, _) in &matches[..k] {
+                for &(r, s, _) in anchors {
                     let p = if frame == 0 {
                         qi.points[r]
                     } else {
@@ -362,23 +439,44 @@ impl Registrar {
         } else {
             self.net.refine(features, None)?
         };
-        let fine = self.net.fine_descriptors(&fine)?;
-        let d = fine.size()[1] as usize;
-        let maps: Vec<Vec<f64>> = (0..2)
-            .map(|f| host(&fine.get(f).view([d as i64, -1]).transpose(0, 1)))
-            .collect::<Result<_, _>>()?;
+        Ok(self.net.fine_descriptors(&fine)?)
+    }
+
+    /// Soft-argmax refinement of every match in one batch: the centre features of frame
+    /// `i` and the `w x w` window features of frame `j` are gathered on the tensor side and
+    /// correlated by one batched matrix product, so only the `M x w^2` correlations are
+    /// copied to the host, where the soft-argmax of each window runs.
+    fn refine_matches(
+        &self,
+        prepared: &PreparedClip,
+        fine: &Tensor,
+        matches: &[(usize, usize, f64)],
+        temperature: f64,
+        source: &RgbdFrame,
+        target: &RgbdFrame,
+    ) -> Result<Vec<Correspondence>, TrainerError> {
+        let cfg = &self.config;
+        let (qi, qj) = (&prepared.quarter[0], &prepared.quarter[1]);
+        let (hi, hj) = (&prepared.half[0], &prepared.half[1]);
+        let fine_pixel =
+            |grid: &PointGrid, cell: usize| (2 * (cell % grid.width), 2 * (cell / grid.width));
         let half = (cfg.window / 2) as i64;
-        let mut out = Vec::with_capacity(matches.len());
+        let w2 = cfg.window * cfg.window;
+        // Host side: the windows of the matches whose centre has depth and whose window
+        // holds a pixel with depth.
+        let mut kept = Vec::with_capacity(matches.len());
+        let mut centre_index = Vec::with_capacity(matches.len());
+        let mut window_index = Vec::with_capacity(matches.len() * w2);
+        let mut coords = Vec::with_capacity(matches.len() * w2);
+        let mut valid = Vec::with_capacity(matches.len() * w2);
         for &(r, s, mass) in matches {
             let (ur, vr) = fine_pixel(qi, r);
             let (us, vs) = fine_pixel(qj, s);
-            let centre_index = vr * hi.width + ur;
-            if !hi.valid[centre_index] {
+            let centre = vr * hi.width + ur;
+            if !hi.valid[centre] {
                 continue;
             }
-            let mut window = Vec::new();
-            let mut coords = Vec::new();
-            let mut valid = Vec::new();
+            let start = valid.len();
             for dv in -half..=half {
                 for du in -half..=half {
                     let (u, v) = (us as i64 + du, vs as i64 + dv);
@@ -389,19 +487,52 @@ impl Registrar {
                         v.clamp(0, hj.height as i64 - 1) as usize,
                     );
                     let index = cv * hj.width + cu;
-                    window.extend_from_slice(&maps[1][index * d..(index + 1) * d]);
+                    window_index.push(index as i64);
                     coords.push([cu as f64, cv as f64]);
                     valid.push(inside && hj.valid[index]);
                 }
             }
-            if !valid.iter().any(|v| *v) {
+            if !valid[start..].iter().any(|v| *v) {
+                window_index.truncate(start);
+                coords.truncate(start);
+                valid.truncate(start);
                 continue;
             }
+            kept.push((ur, vr, centre, mass));
+            centre_index.push(centre as i64);
+        }
+        if kept.is_empty() {
+            return Ok(Vec::new());
+        }
+        // Tensor side: [M, D] centres, [M, w^2, D] windows, [M, w^2] correlations.
+        let d = fine.size()[1];
+        let maps = fine.view([2, d, -1]);
+        let centres = maps
+            .get(0)
+            .index_select(
+                1,
+                &Tensor::from_slice(&centre_index).to_device(fine.device()),
+            )
+            .transpose(0, 1);
+        let windows = maps
+            .get(1)
+            .index_select(
+                1,
+                &Tensor::from_slice(&window_index).to_device(fine.device()),
+            )
+            .transpose(0, 1)
+            .view([kept.len() as i64, w2 as i64, d]);
+        let correlation = host(&windows.bmm(&centres.unsqueeze(2)))?;
+        let mut out = Vec::with_capacity(kept.len());
+        for (k, &(ur, vr, centre, mass)) in kept.iter().enumerate() {
+            let window = k * w2..(k + 1) * w2;
+            // The correlations enter as one-channel window features against a unit centre,
+            // so the soft-argmax's score is `<Z_i(r^), Z_j(p)> / tau` as before batching.
             let problem = RefineProblem {
-                centre: &maps[0][centre_index * d..(centre_index + 1) * d],
-                window: &window,
-                coords: &coords,
-                valid: Some(&valid),
+                centre: &[1.0],
+                window: &correlation[window.clone()],
+                coords: &coords[window.clone()],
+                valid: Some(&valid[window]),
             };
             let Ok(refined) = soft_argmax(&problem, temperature) else {
                 continue;
@@ -417,13 +548,91 @@ impl Registrar {
             out.push(Correspondence {
                 source_pixel: to_original(source, hi.width, ur as f64, vr as f64),
                 target_pixel: to_original(target, hj.width, u, v),
-                source_point: hi.points[centre_index],
+                source_point: hi.points[centre],
                 target_point: [y.x, y.y, y.z],
                 confidence: (mass * refined.sharpness).clamp(0.0, 1.0),
             });
         }
         out.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
         Ok(out)
+    }
+
+    /// Beyond the paper: the training-time inner iterations on the pair, started from the
+    /// paper's pose `t_ij`. The anchor matches play the role of the anchors (their cell
+    /// centres on the 1/2-resolution grid and their depth points); each iteration builds the
+    /// `w x w` window problems around them with the spatial-coherence and geometric costs
+    /// under the current pose, solves them with Sinkhorn, and updates the pose by weighted
+    /// Kabsch and the GRU step ([`match_pair`], [`update_pose`]). With two frames the
+    /// synchronization step is the identity. Stops early (keeping the last pose) where a
+    /// step yields no window or a non-finite pose.
+    fn inner_iterations(
+        &self,
+        prepared: &PreparedClip,
+        fine: &Tensor,
+        matches: &[(usize, usize, f64)],
+        t_ij: Se3,
+    ) -> Result<Se3, TrainerError> {
+        let (qi, qj) = (&prepared.quarter[0], &prepared.quarter[1]);
+        let centre = |grid: &PointGrid, cell: usize| {
+            let (cu, cv) = ((cell % grid.width) as f64, (cell / grid.width) as f64);
+            Point2::new(2.0 * cu + 0.5, 2.0 * cv + 0.5)
+        };
+        let anchor_matches = self.anchor_matches(matches);
+        let anchors = Anchors {
+            pixels: anchor_matches
+                .iter()
+                .map(|&(r, s, _)| vec![Some(centre(qi, r)), Some(centre(qj, s))])
+                .collect(),
+            points: anchor_matches
+                .iter()
+                .map(|&(r, s, _)| vec![Some(qi.points[r]), Some(qj.points[s])])
+                .collect(),
+            cycle_error: 0.0,
+        };
+        let scalars = self.net.scalars();
+        let (temperature, dustbin, sigma) = (
+            scalars.temperature(),
+            scalars.fine_dustbin(),
+            scalars.sigma_spatial(),
+        );
+        let settings = PixelSettings {
+            temperature: &temperature,
+            dustbin: &dustbin,
+            sigma_spatial: &sigma,
+            window: self.config.window,
+            iterations: INNER_SINKHORN_ITERATIONS,
+            spatial_coherence: true,
+            geometric_cost: true,
+            geometric_scale_px: INNER_GEOMETRIC_SCALE_PX,
+        };
+        let gru = self.net.pose_gru();
+        let mut hidden = gru.initial_hidden(1);
+        let mut tape = Tape::new();
+        let mut current = t_ij;
+        for _ in 0..self.config.inner_iterations {
+            let Some(pair) = match_pair(
+                &mut tape,
+                fine,
+                &anchors,
+                &prepared.half,
+                0,
+                1,
+                &current,
+                &settings,
+            )?
+            else {
+                break;
+            };
+            let Some((r, t)) = update_pose(&mut tape, gru, &mut hidden, &pair, &current, true)?
+            else {
+                break;
+            };
+            match to_se3(&r, &t) {
+                Ok(pose) if pose.translation.iter().all(|v| v.is_finite()) => current = pose,
+                _ => break,
+            }
+        }
+        Ok(current)
     }
 
     /// Weighted Kabsch and the pose confidence; the identity with zero confidence where
@@ -488,5 +697,49 @@ impl Registrar {
                 op: "synchronization".into(),
                 reason: e.to_string(),
             })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use anchorreg_matching::hard_match::{HardMatchOptions, from_plan};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn mutual_best_equals_the_matching_crates_mutual_hard_matches() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for (m, n) in [(1, 1), (3, 5), (17, 9), (40, 40)] {
+            // Augmented plan with a dustbin row and column that must not take part; a few
+            // duplicated values exercise the first-index tie rule.
+            let mut plan: Vec<f32> = (0..(m + 1) * (n + 1))
+                .map(|_| rng.random_range(0.0..1.0f32))
+                .collect();
+            plan[0] = plan[1.min(n)];
+            let inner: Vec<f64> = (0..m)
+                .flat_map(|i| (0..n).map(move |j| (i, j)))
+                .map(|(i, j)| f64::from(plan[i * (n + 1) + j]))
+                .collect();
+            for threshold in [0.0, 0.5] {
+                let options = HardMatchOptions {
+                    threshold,
+                    mutual: true,
+                    slack: false,
+                    top_k: None,
+                };
+                let mut expected: Vec<(usize, usize)> = from_plan(&inner, m, n, &options)
+                    .unwrap()
+                    .iter()
+                    .map(|h| (h.row, h.col))
+                    .collect();
+                expected.sort_unstable();
+                let got: Vec<(usize, usize)> = mutual_best(&plan, m, n, threshold)
+                    .iter()
+                    .map(|&(i, j, _)| (i, j))
+                    .collect();
+                assert_eq!(got, expected, "{m} x {n}, threshold {threshold}");
+            }
+        }
     }
 }

@@ -78,3 +78,29 @@ fn a_blank_image_gives_a_finite_low_confidence_result_or_an_error() {
         Err(e) => assert!(!e.to_string().is_empty()),
     }
 }
+
+#[test]
+fn the_test_time_inner_iterations_change_the_pose_and_keep_it_finite() {
+    let (source, target) = frames();
+    let mut registrar = registrar();
+    let paper = registrar.register(&source, &target).unwrap();
+    assert_eq!(paper.times.inner, 0.0);
+    registrar.set_config(RegistrarConfig {
+        inner_iterations: 2,
+        ..RegistrarConfig::default()
+    });
+    let refined = registrar.register(&source, &target).unwrap();
+    let (a, b) = (paper.t_ij.to_se3().unwrap(), refined.t_ij.to_se3().unwrap());
+    assert!(b.translation.iter().all(|v| v.is_finite()));
+    assert!(b.rotation.log().iter().all(|v| v.is_finite()));
+    let change =
+        (a.translation - b.translation).norm() + (a.rotation.inverse() * b.rotation).log().norm();
+    assert!(
+        change > 1e-6,
+        "the inner iterations left the pose unchanged"
+    );
+    assert!(refined.times.inner > 0.0);
+    // The correspondences and the confidence are those of the paper's path.
+    assert_eq!(refined.correspondences, paper.correspondences);
+    assert_eq!(refined.confidence, paper.confidence);
+}
