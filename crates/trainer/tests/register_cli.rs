@@ -277,14 +277,15 @@ mod pair {
             &f.frames[0].color[3 * k..3 * k + 3]
         );
 
-        // The PNG: both images side by side, the source's pixels where no line passes.
+        // The PNG: both images side by side, enlarged twice (128 px frames), the source's
+        // pixels where no line passes.
         let img = image::open(&png).unwrap().to_rgb8();
-        assert_eq!(img.dimensions(), (256, 128));
+        assert_eq!(img.dimensions(), (512, 256));
         let same = (0..128u32)
             .flat_map(|v| (0..128u32).map(move |u| (u, v)))
             .filter(|&(u, v)| {
                 let k = 3 * (v as usize * 128 + u as usize);
-                img.get_pixel(u, v).0 == f.frames[0].color[k..k + 3]
+                img.get_pixel(2 * u + 1, 2 * v + 1).0 == f.frames[0].color[k..k + 3]
             })
             .count();
         assert!(same > 128 * 128 / 2, "{same} source pixels unchanged");

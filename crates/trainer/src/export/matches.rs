@@ -6,7 +6,11 @@
 //! c_min)` (`t = 1` when all are equal): red at `t = 0`, yellow at `t = 1/2`, green at
 //! `t = 1`; the registrar's confidences often sit close together, so a fixed scale
 //! would paint them all alike. Weaker lines are drawn first so
-//! the strong ones stay visible on top. Both ends get a 3x3 dot.
+//! the strong ones stay visible on top. Both ends get a dot.
+//!
+//! [`write_matches_png`] enlarges small frames by an integer factor (nearest neighbour) so
+//! the taller image is at least [`MIN_DISPLAY_HEIGHT`] pixels: a 128-pixel pair is hard to
+//! read at its own size.
 
 use std::path::Path;
 
@@ -39,13 +43,17 @@ impl Canvas {
         }
     }
 
-    /// Copies `frame`'s colour image with its top-left corner at `(x0, 0)`.
-    fn blit(&mut self, frame: &RgbdFrame, x0: usize) {
+    /// Copies `frame`'s colour image, enlarged `scale` times (nearest neighbour), with
+    /// its top-left corner at `(x0, 0)`.
+    fn blit(&mut self, frame: &RgbdFrame, x0: usize, scale: usize) {
         let w = frame.width();
-        for v in 0..frame.height().min(self.height) {
-            let row = &frame.color[3 * v * w..3 * (v + 1) * w];
-            let start = 3 * (v * self.width + x0);
-            self.rgb[start..start + row.len()].copy_from_slice(row);
+        for y in 0..(frame.height() * scale).min(self.height) {
+            let v = y / scale;
+            for x in 0..(w * scale).min(self.width.saturating_sub(x0)) {
+                let k = 3 * (v * w + x / scale);
+                let start = 3 * (y * self.width + x0 + x);
+                self.rgb[start..start + 3].copy_from_slice(&frame.color[k..k + 3]);
+            }
         }
     }
 
@@ -77,14 +85,14 @@ impl Canvas {
         }
     }
 
-    /// A 3x3 dot centred at `p`.
-    pub fn dot(&mut self, p: [f64; 2], color: [u8; 3]) {
+    /// A square dot of side `2 radius + 1` centred at `p`.
+    pub fn dot(&mut self, p: [f64; 2], radius: i64, color: [u8; 3]) {
         if !(p[0].is_finite() && p[1].is_finite()) {
             return;
         }
         let (x, y) = (p[0].round() as i64, p[1].round() as i64);
-        for dy in -1..=1 {
-            for dx in -1..=1 {
+        for dy in -radius..=radius {
+            for dx in -radius..=radius {
                 self.put(x + dx, y + dy, color);
             }
         }
@@ -107,21 +115,44 @@ pub fn confidence_color(t: f64) -> [u8; 3] {
     ]
 }
 
+/// [`write_matches_png`] enlarges frames until the taller is at least this high.
+pub const MIN_DISPLAY_HEIGHT: usize = 256;
+
+/// The integer enlargement [`write_matches_png`] uses for frames `height` pixels high.
+pub fn display_scale(height: usize) -> usize {
+    MIN_DISPLAY_HEIGHT.div_ceil(height.max(1)).max(1)
+}
+
 /// The side-by-side picture of the `top_n` most confident correspondences (pixels in the
-/// frames' original images, as [`Correspondence`] holds them).
+/// frames' original images, as [`Correspondence`] holds them), at the frames' own size.
 pub fn matches_image(
     source: &RgbdFrame,
     target: &RgbdFrame,
     correspondences: &[Correspondence],
     top_n: usize,
 ) -> Canvas {
-    let offset = source.width();
+    matches_image_scaled(source, target, correspondences, top_n, 1)
+}
+
+/// [`matches_image`] with both frames enlarged `scale` times (nearest neighbour); a pixel
+/// `p` of a frame is drawn at `(p + 1/2) scale - 1/2`.
+pub fn matches_image_scaled(
+    source: &RgbdFrame,
+    target: &RgbdFrame,
+    correspondences: &[Correspondence],
+    top_n: usize,
+    scale: usize,
+) -> Canvas {
+    let scale = scale.max(1);
+    let offset = source.width() * scale;
     let mut canvas = Canvas::new(
-        source.width() + target.width(),
-        source.height().max(target.height()),
+        (source.width() + target.width()) * scale,
+        source.height().max(target.height()) * scale,
     );
-    canvas.blit(source, 0);
-    canvas.blit(target, offset);
+    canvas.blit(source, 0, scale);
+    canvas.blit(target, offset, scale);
+    let s = scale as f64;
+    let at = |p: [f64; 2], x0: usize| [(p[0] + 0.5) * s - 0.5 + x0 as f64, (p[1] + 0.5) * s - 0.5];
     let mut shown: Vec<&Correspondence> = correspondences.iter().collect();
     shown.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
     shown.truncate(top_n);
@@ -137,11 +168,11 @@ pub fn matches_image(
             1.0
         };
         let color = confidence_color(t);
-        let a = c.source_pixel;
-        let b = [c.target_pixel[0] + offset as f64, c.target_pixel[1]];
+        let a = at(c.source_pixel, 0);
+        let b = at(c.target_pixel, offset);
         canvas.line(a, b, color);
-        canvas.dot(a, color);
-        canvas.dot(b, color);
+        canvas.dot(a, scale as i64, color);
+        canvas.dot(b, scale as i64, color);
     }
     canvas
 }
@@ -163,8 +194,8 @@ pub fn encode_png(path: &Path, canvas: &Canvas) -> Result<Vec<u8>, TrainerError>
     Ok(out)
 }
 
-/// Writes [`matches_image`] to `path` as PNG, atomically; returns the number of lines
-/// drawn.
+/// Writes [`matches_image_scaled`] to `path` as PNG, atomically, enlarged by
+/// [`display_scale`] of the taller frame; returns the number of lines drawn.
 pub fn write_matches_png(
     path: &Path,
     source: &RgbdFrame,
@@ -172,7 +203,8 @@ pub fn write_matches_png(
     correspondences: &[Correspondence],
     top_n: usize,
 ) -> Result<usize, TrainerError> {
-    let canvas = matches_image(source, target, correspondences, top_n);
+    let scale = display_scale(source.height().max(target.height()));
+    let canvas = matches_image_scaled(source, target, correspondences, top_n, scale);
     write_atomic(path, &encode_png(path, &canvas)?)?;
     Ok(correspondences.len().min(top_n))
 }
@@ -228,6 +260,29 @@ mod tests {
     }
 
     #[test]
+    fn enlarged_frames_keep_their_pixels_and_line_ends() {
+        let mut s = frame(50, 2, 2);
+        s.color[3..6].copy_from_slice(&[255, 0, 255]);
+        let t = frame(200, 2, 2);
+        let c = correspondence([0.0, 1.0], [1.0, 1.0], 0.5);
+        let canvas = matches_image_scaled(&s, &t, &[c], 1, 3);
+        assert_eq!((canvas.width, canvas.height), (12, 6));
+        // Source pixel (1, 0) covers canvas x 3..6, y 0..3.
+        for (x, y) in [(3, 0), (5, 2)] {
+            assert_eq!(pixel(&canvas, x, y), [255, 0, 255]);
+        }
+        assert_eq!(pixel(&canvas, 8, 0), [200, 200, 200]);
+        // The line runs along row (1 + 1/2) 3 - 1/2 = 4 from x = 1 to 6 + 4.
+        for x in 1..=10 {
+            assert_eq!(pixel(&canvas, x, 4), [0, 255, 0], "x = {x}");
+        }
+        assert_eq!(display_scale(128), 2);
+        assert_eq!(display_scale(100), 3);
+        assert_eq!(display_scale(480), 1);
+        assert_eq!(display_scale(0), MIN_DISPLAY_HEIGHT);
+    }
+
+    #[test]
     fn the_colour_map_runs_red_yellow_green() {
         assert_eq!(confidence_color(0.0), [255, 0, 0]);
         assert_eq!(confidence_color(0.5), [255, 255, 0]);
@@ -240,7 +295,7 @@ mod tests {
         let mut c = Canvas::new(4, 4);
         c.line([0.0, 0.0], [f64::NAN, 1.0], [1, 1, 1]);
         c.line([-1e12, 0.0], [1e12, 3.0], [1, 1, 1]);
-        c.dot([f64::INFINITY, 0.0], [1, 1, 1]);
+        c.dot([f64::INFINITY, 0.0], 1, [1, 1, 1]);
         let png = encode_png(Path::new("x.png"), &c).unwrap();
         assert!(image::load_from_memory(&png).is_ok());
     }
