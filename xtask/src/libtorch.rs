@@ -62,13 +62,21 @@ impl Libtorch {
             library_path.push(":");
             library_path.push(old);
         }
-        vec![
+        let mut env = vec![
             ("LIBTORCH".into(), self.root.display().to_string()),
             (
                 "LD_LIBRARY_PATH".into(),
                 library_path.to_string_lossy().into_owned(),
             ),
-        ]
+        ];
+        // One libtorch (OpenMP) thread unless the user chose: on two cores shared with
+        // rayon's kernels and other processes, OpenMP's barriers stall whenever one of its
+        // threads is descheduled (a CPU-preset training step: 1.1 s with one thread, 5.0 s
+        // with two, same loaded machine; docs/benchmarks.md).
+        if std::env::var_os("OMP_NUM_THREADS").is_none_or(|v| v.is_empty()) {
+            env.push(("OMP_NUM_THREADS".into(), "1".into()));
+        }
+        env
     }
 }
 
