@@ -43,12 +43,14 @@ use crate::train::data::open_dataset;
 use crate::train::log::read_steps;
 use crate::train::{TrainRunOptions, run};
 
-/// Default training steps per variant: about 5 minutes of the CPU preset on 2 idle cores
-/// (about 2 s per full step, less during the anchor warm-up).
-pub const DEFAULT_STEPS: usize = 150;
-/// Default anchor warm-up of the ablation runs (the CPU preset's 50 would leave two
-/// thirds of the default budget to the full pipeline; 25 leaves five sixths).
-pub const DEFAULT_WARMUP: usize = 25;
+/// Default training steps per variant: about 4 minutes of the CPU preset on 2 idle cores
+/// (about 2 s per full step, about 1 s during the anchor warm-up), so that the nine
+/// variants and their evaluation fit in about an hour.
+pub const DEFAULT_STEPS: usize = 120;
+/// Default anchor warm-up of the ablation runs, shortened from the CPU preset's 50 (which
+/// would leave little more than half of the budget to the full pipeline; 20 leaves 100
+/// steps).
+pub const DEFAULT_WARMUP: usize = 20;
 /// Checkpoint interval of the ablation runs.
 pub const CHECKPOINT_EVERY: usize = 25;
 /// Salt of the held-out scene seeds (the training scenes use `scene_seed(seed, i)`).

@@ -4,8 +4,8 @@
 //! continues the unfinished runs and reuses finished evaluations.
 //!
 //! ```text
-//! anchorreg-ablate --config configs/cpu.toml --out runs/ablate [--steps 150] [--warmup 25]
-//!                  [--variants ours,ours-gc,...] [--heldout-scenes 10] [--heldout-frames 61]
+//! anchorreg-ablate --config configs/cpu.toml --out runs/ablate [--steps 120] [--warmup 20]
+//!                  [--variants ours,ours-gc,...] [--heldout-scenes 8] [--heldout-frames 61]
 //!                  [--sun3d DIR | --no-sun3d] [--sun3d-gap 20] [--sun3d-peers FILE...]
 //!                  [--heldout-peers FILE...]
 //!                  [--no-test-time] [--device cpu|cuda] [--no-progress]
@@ -42,7 +42,7 @@ struct Args {
     #[arg(long, value_delimiter = ',')]
     variants: Vec<String>,
     /// Scenes of the held-out rendered set.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 8)]
     heldout_scenes: usize,
     /// Frames per held-out scene (pairs frames[::gap] with the base configuration's gap).
     #[arg(long, default_value_t = 61)]
