@@ -89,6 +89,9 @@ const BENCHES: &[(&str, &str, &str)] = &[
 
 /// Runs the benchmarks named `which` (or all), on two threads as recorded in the docs.
 pub fn bench(which: &str, criterion_args: &[String]) -> Result<()> {
+    if which == "register" {
+        return bench_register(criterion_args);
+    }
     let selected: Vec<_> = BENCHES
         .iter()
         .filter(|(name, ..)| which == "all" || *name == which)
@@ -111,6 +114,57 @@ pub fn bench(which: &str, criterion_args: &[String]) -> Result<()> {
             command,
             &format!("cargo bench -p {package} --bench {target}"),
         )?;
+    }
+    Ok(())
+}
+
+/// `cargo xtask bench register`: seconds per pair of the test-time path (release build of
+/// `anchorreg-register-bench speed`) beside the SIFT + RANSAC peer (`data-scripts/peers`)
+/// on the same pairs (SUN3D fragment, sliding pairs at gap 20), at 128 and 256, each size
+/// the peer then ours, with the ratio; `extra` goes to `speed` (e.g. `--max-pairs 10`).
+fn bench_register(extra: &[String]) -> Result<()> {
+    let torch = Libtorch::ensure()?;
+    let dataset = "../shared/data/sun3d-office-fragment";
+    for size in ["128", "256"] {
+        let out = format!("out/bench-register/sift-{size}");
+        let mut peer = Command::new("data-scripts/peers/run.sh");
+        peer.current_dir(workspace_root()).args([
+            dataset,
+            "--size",
+            size,
+            "--gap",
+            "20",
+            "--sliding",
+            "--methods",
+            "sift_ransac",
+            "--out",
+            &out,
+        ]);
+        run(peer, &format!("SIFT + RANSAC peer at {size}"))?;
+        let mut ours = cargo_with_torch(&torch);
+        ours.env("RAYON_NUM_THREADS", "2").args([
+            "run",
+            "--release",
+            "--quiet",
+            "-p",
+            "anchorreg-trainer",
+            "--bin",
+            "anchorreg-register-bench",
+            "--",
+            "speed",
+            "--dataset",
+            dataset,
+            "--gap",
+            "20",
+            "--size",
+            size,
+            "--peer",
+            &format!("{out}/summary.json"),
+            "--out",
+            &format!("out/bench-register/ours-{size}.json"),
+        ]);
+        ours.args(extra);
+        run(ours, &format!("anchorreg-register-bench speed at {size}"))?;
     }
     Ok(())
 }
