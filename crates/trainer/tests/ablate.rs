@@ -38,7 +38,9 @@ fn two_variants_train_evaluate_and_resume() {
         base: tiny_config(),
         out: out.clone(),
         steps: 2,
-        warmup: 0,
+        // Both steps of Ours-GC learn anchors only (the full step is tested in train.rs);
+        // its evaluation runs the whole pipeline all the same.
+        warmup: 2,
         variants: vec![variant("ours-gc").unwrap(), variant("syncm").unwrap()],
         heldout: HeldoutSpec {
             scenes: 1,
