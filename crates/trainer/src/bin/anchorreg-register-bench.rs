@@ -24,7 +24,7 @@ use anchorreg_trainer::train::data::validation_clips;
 use anchorreg_trainer::train::plot::{Axes, Chart, write_chart};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Timing and accuracy sweeps of the test-time registration path.
 #[derive(Parser)]
@@ -44,6 +44,13 @@ enum Command {
     Inner(SweepArgs),
     /// The network calls of the path one by one on the first pair (milliseconds).
     Profile(SpeedArgs),
+    /// Redraws the chart from the `sinkhorn.json` a `sinkhorn` run wrote.
+    Chart {
+        /// The `sinkhorn.json`.
+        rows: PathBuf,
+        /// The PNG to write.
+        chart: PathBuf,
+    },
 }
 
 #[derive(Args, Clone)]
@@ -333,7 +340,7 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 }
 
 /// Accuracy and time of one setting on one pair set.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct Row {
     set: String,
     value: usize,
@@ -490,6 +497,11 @@ fn chart(rows: &[Row], path: &Path) -> Result<()> {
     };
     let mut left = series(|r| r.rotation_median_deg, false);
     left.extend(series(|r| r.translation_median_cm, true));
+    // Head room above the lines for the legend.
+    let highest = rows
+        .iter()
+        .map(|r| r.rotation_median_deg.max(r.translation_median_cm))
+        .fold(0.0, f64::max);
     let mut right = series(|r| r.accuracy_5deg_5cm, false);
     right.extend(series(|r| r.rotation_accuracy_5deg, true));
     let x_ticks: Vec<(f64, String)> = {
@@ -504,22 +516,22 @@ fn chart(rows: &[Row], path: &Path) -> Result<()> {
         Chart {
             title: "MEDIAN ERROR: SOLID ROTATION (DEG), DASHED TRANSLATION (CM)".into(),
             axes: Axes {
-                x_label: "COARSE SINKHORN ITERATIONS".into(),
+                x_label: "COARSE SINKHORN ITERATIONS (LOG SCALE)".into(),
                 y_label: "DEG / CM".into(),
                 x_ticks: Some(x_ticks.clone()),
                 y_min: Some(0.0),
-                y_max: None,
+                y_max: Some((highest * 1.4).ceil().max(1.0)),
             },
             lines: left,
         },
         Chart {
             title: "ACCURACY: SOLID 5 DEG AND 5 CM, DASHED 5 DEG".into(),
             axes: Axes {
-                x_label: "COARSE SINKHORN ITERATIONS".into(),
+                x_label: "COARSE SINKHORN ITERATIONS (LOG SCALE)".into(),
                 y_label: "% OF PAIRS".into(),
                 x_ticks: Some(x_ticks),
                 y_min: Some(0.0),
-                y_max: Some(100.0),
+                y_max: Some(120.0),
             },
             lines: right,
         },
@@ -640,6 +652,13 @@ fn main() -> Result<()> {
     match &cli.command {
         Command::Speed(args) => speed(args),
         Command::Profile(args) => profile(args),
+        Command::Chart { rows, chart: path } => {
+            let text = std::fs::read_to_string(rows)
+                .with_context(|| format!("cannot read {}", rows.display()))?;
+            let rows: Vec<Row> = serde_json::from_str(&text)
+                .with_context(|| format!("{} is not a sweep's JSON", rows.display()))?;
+            chart(&rows, path)
+        }
         Command::Sinkhorn(args) => {
             let rows = sweep(args, false)?;
             let text = table("coarse Sinkhorn iterations", &rows);
