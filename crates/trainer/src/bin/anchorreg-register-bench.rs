@@ -70,6 +70,9 @@ struct Common {
     /// Use at most this many pairs of the sequence (all by default).
     #[arg(long)]
     max_pairs: Option<usize>,
+    /// Coarse Sinkhorn iterations (the registrar's default without it).
+    #[arg(long)]
+    coarse_iterations: Option<usize>,
 }
 
 #[derive(Args)]
@@ -116,9 +119,13 @@ fn registrar(common: &Common, config: RegistrarConfig) -> Result<Registrar> {
 }
 
 fn base_config(common: &Common) -> RegistrarConfig {
+    let defaults = RegistrarConfig::default();
     RegistrarConfig {
         image_size: common.size,
-        ..RegistrarConfig::default()
+        coarse_iterations: common
+            .coarse_iterations
+            .unwrap_or(defaults.coarse_iterations),
+        ..defaults
     }
 }
 
@@ -274,8 +281,9 @@ fn speed(args: &SpeedArgs) -> Result<()> {
         per_pair,
     };
     println!(
-        "size {} | {} pairs | libtorch threads {} | load average {} (before) {} (after)",
+        "size {} | coarse iterations {} | {} pairs | libtorch threads {} | load average {} (before) {} (after)",
         common.size,
+        registrar.config().coarse_iterations,
         report.pairs,
         report.threads,
         load_before,
