@@ -15,7 +15,11 @@
 //!    correspondence (soft-argmax);
 //! 4. confidence of a correspondence: plan mass of the coarse match times the heat map's
 //!    sharpness; hard matches keep those above `min_confidence`;
-//! 5. the pose by weighted Kabsch only (no RANSAC).
+//! 5. the pose by weighted Kabsch only (no RANSAC);
+//! 6. optionally, beyond the paper (`RegistrarConfig::inner_iterations > 0`): the
+//!    training-time inner iterations from that pose, with the strongest coarse matches as
+//!    the anchors (window Sinkhorn with the spatial-coherence and geometric costs, weighted
+//!    Kabsch, GRU update; `pipeline::inner`).
 //!
 //! The pose confidence is the inlier mass of the final Kabsch, `sum_k c_k [e_k < tau] /
 //! sum_k c_k` with residuals `e_k = |T x_k - y_k|` and `tau = inlier_threshold_m`, times
