@@ -106,3 +106,87 @@ fn switching_off_a_component_changes_the_computation() {
         );
     }
 }
+
+/// The synchronized poses of three-view rendered clips, with the default model: the
+/// relative estimates close every cycle (`T_12 T_01 = T_02`, up to f32 rounding) and agree
+/// with the rendered motion far better than the identity pose does.
+#[test]
+fn the_synchronized_poses_of_rendered_clips_are_consistent_and_close_to_the_truth() {
+    use anchorreg_geometry::Se3;
+    use anchorreg_geometry::metrics::pose_error;
+
+    let config = anchorreg_trainer::default_model::train_config().unwrap();
+    let net = anchorreg_trainer::default_model::network().unwrap();
+    // Rendered at twice the network's input size, as the training clips are.
+    let render_size = 2 * config.data.image_size;
+    let settings = RenderSettings::square(render_size).unwrap();
+    let (mut errors, mut motions) = (Vec::new(), Vec::new());
+    // Seeds 900.. lie outside the training and validation scenes.
+    for seed in 900..906 {
+        let sequence = SyntheticSequence::generate(
+            seed,
+            50,
+            &settings,
+            &SequenceConfig::for_image(render_size, render_size),
+            None,
+        )
+        .unwrap();
+        let clip = sequence.clip(&[0, 20, 40]).unwrap();
+        let clip = PreparedClip::new(
+            &clip,
+            config.data.image_size,
+            config.data.max_depth,
+            Device::Cpu,
+        )
+        .unwrap();
+        let truth = clip.gt_poses.clone().unwrap();
+        let mut tape = Tape::new();
+        tch::manual_seed(0);
+        let out = tch::no_grad(|| {
+            forward(
+                &net,
+                &config,
+                &clip,
+                config.pipeline.anchor_warmup_steps,
+                false,
+                &mut tape,
+            )
+        })
+        .unwrap();
+        let find = |i: usize, j: usize| {
+            out.relative
+                .iter()
+                .find(|(a, b, _)| (*a, *b) == (i, j))
+                .map(|(_, _, t)| *t)
+                .unwrap()
+        };
+        let closure = pose_error(&(find(1, 2) * find(0, 1)), &find(0, 2)).unwrap();
+        // Not exact: each relative pose is formed from the synchronization step's rotation
+        // blocks (f32, not exactly orthonormal) and projected onto SO(3) on its own.
+        assert!(
+            closure.rotation_deg < 0.1 && closure.translation_cm < 0.1,
+            "seed {seed}: {closure:?}"
+        );
+        for (i, j, t_ij) in &out.relative {
+            let motion = Se3::relative(&truth[*i], &truth[*j]);
+            errors.push(pose_error(t_ij, &motion).unwrap());
+            motions.push(pose_error(&Se3::identity(), &motion).unwrap());
+        }
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let rotation = median(errors.iter().map(|e| e.rotation_deg).collect());
+    let translation = median(errors.iter().map(|e| e.translation_cm).collect());
+    let identity_rotation = median(motions.iter().map(|e| e.rotation_deg).collect());
+    let identity_translation = median(motions.iter().map(|e| e.translation_cm).collect());
+    eprintln!(
+        "median error {rotation:.2} deg / {translation:.1} cm; identity {identity_rotation:.2} \
+         deg / {identity_translation:.1} cm"
+    );
+    // Measured with the default model: 1.38 deg / 7.0 cm against the identity's 5.26 deg /
+    // 15.3 cm over these 18 pairs (one of the six clips fails: 4-10 deg, 20-50 cm).
+    assert!(rotation < 0.5 * identity_rotation && rotation < 3.0);
+    assert!(translation < 0.6 * identity_translation && translation < 10.0);
+}
