@@ -73,6 +73,10 @@ struct Common {
     /// Coarse Sinkhorn iterations (the registrar's default without it).
     #[arg(long)]
     coarse_iterations: Option<usize>,
+    /// Anchor matches of the distance embedding and the inner iterations (the registrar's
+    /// default without it).
+    #[arg(long)]
+    max_embedding_anchors: Option<usize>,
 }
 
 #[derive(Args)]
@@ -125,6 +129,9 @@ fn base_config(common: &Common) -> RegistrarConfig {
         coarse_iterations: common
             .coarse_iterations
             .unwrap_or(defaults.coarse_iterations),
+        max_embedding_anchors: common
+            .max_embedding_anchors
+            .unwrap_or(defaults.max_embedding_anchors),
         ..defaults
     }
 }
