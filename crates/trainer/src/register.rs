@@ -80,9 +80,12 @@ pub struct RegistrarConfig {
 impl Default for RegistrarConfig {
     fn default() -> Self {
         Self {
-            image_size: 128,
+            // The paper's input size: with the default model 128 leaves about half the
+            // held-out rendered pairs within 5 degrees and 5 cm, 256 about 85 %; 10 coarse
+            // iterations give the same poses as 50 (docs/results.md, "Default model").
+            image_size: 256,
             max_depth: 6.0,
-            coarse_iterations: 50,
+            coarse_iterations: 10,
             match_threshold: 0.0,
             max_matches: 400,
             max_embedding_anchors: 64,
