@@ -508,7 +508,18 @@ fn train_variant(
             progress: false,
             device,
         };
-        run(config, run_dir, &options)?;
+        let summary = run(config, run_dir, &options)?;
+        if summary.stopped {
+            return Err(TrainerError::Config {
+                reason: format!(
+                    "{} was stopped by its {} file at step {}; run the ablation again to \
+                     resume",
+                    run_dir.display(),
+                    crate::train::STOP_FILE,
+                    summary.end_step
+                ),
+            });
+        }
     }
     let checkpoint = checkpoint::latest(run_dir)?.ok_or_else(|| TrainerError::Data {
         reason: format!("{} holds no checkpoint after training", run_dir.display()),
