@@ -83,11 +83,17 @@ fn a_blank_image_gives_a_finite_low_confidence_result_or_an_error() {
 fn the_test_time_inner_iterations_change_the_pose_and_keep_it_finite() {
     let (source, target) = frames();
     let mut registrar = registrar();
+    // 128 x 128 input keeps the test fast; the option does not depend on the size.
+    let paper_config = RegistrarConfig {
+        image_size: 128,
+        ..RegistrarConfig::default()
+    };
+    registrar.set_config(paper_config);
     let paper = registrar.register(&source, &target).unwrap();
     assert_eq!(paper.times.inner, 0.0);
     registrar.set_config(RegistrarConfig {
         inner_iterations: 2,
-        ..RegistrarConfig::default()
+        ..paper_config
     });
     let refined = registrar.register(&source, &target).unwrap();
     let (a, b) = (paper.t_ij.to_se3().unwrap(), refined.t_ij.to_se3().unwrap());
