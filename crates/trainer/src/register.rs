@@ -75,6 +75,12 @@ pub struct RegistrarConfig {
     /// Kabsch, GRU update) after the paper's pose; 0 (the default) is the paper's path.
     #[serde(default)]
     pub inner_iterations: usize,
+    /// Beyond the paper: re-solves of the weighted Kabsch with each correspondence's
+    /// confidence scaled by the Cauchy weight of its residual under the previous pose,
+    /// `c_k / (1 + (e_k / tau)^2)` with `tau = inlier_threshold_m`; 0 is the paper's
+    /// single weighted Kabsch.
+    #[serde(default)]
+    pub robust_iterations: usize,
 }
 
 impl Default for RegistrarConfig {
@@ -93,6 +99,10 @@ impl Default for RegistrarConfig {
             min_confidence: 0.0,
             inlier_threshold_m: 0.05,
             inner_iterations: 0,
+            // Three Cauchy re-weightings of the Kabsch: on the rendered tuning set 41/50
+            // pairs within 5 cm become 50/50, on SUN3D 15/30 become 29/30; more change
+            // nothing (docs/results.md, "Robust re-weighting of the Kabsch").
+            robust_iterations: 3,
         }
     }
 }
@@ -660,7 +670,23 @@ impl Registrar {
         let Ok(solution) = kabsch(&src, &dst, &weights) else {
             return (Se3::identity(), 0.0, 0.0);
         };
-        let pose = solution.pose;
+        let mut pose = solution.pose;
+        let tau = self.config.inlier_threshold_m.max(1e-6);
+        for _ in 0..self.config.robust_iterations {
+            let robust: Vec<f64> = src
+                .iter()
+                .zip(&dst)
+                .zip(&weights)
+                .map(|((x, y), w)| {
+                    let e = (pose.transform_point(x) - y).norm() / tau;
+                    (w / (1.0 + e * e)).max(1e-12)
+                })
+                .collect();
+            match kabsch(&src, &dst, &robust) {
+                Ok(solution) => pose = solution.pose,
+                Err(_) => break,
+            }
+        }
         let (mut inlier_mass, mut total, mut inliers) = (0.0, 0.0, 0usize);
         for ((x, y), w) in src.iter().zip(&dst).zip(&weights) {
             total += w;

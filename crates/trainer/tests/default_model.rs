@@ -226,9 +226,10 @@ mod held_out_rendered {
         assert_ne!(HELD_OUT_SEED, config.optim.seed);
     }
 
-    /// Goal (issue 7): at least 90 % of the pairs within 5 degrees and 5 cm. Asserted: what
-    /// the default model measurably reaches through `RegistrarConfig::default()` (42 of 50,
-    /// median 0.49 degrees and 1.51 cm; docs/results.md), with a small margin.
+    /// Goal (issue 7): at least 90 % of the pairs within 5 degrees and 5 cm, asserted.
+    /// Measured through `RegistrarConfig::default()` (with the robust re-weighting of the
+    /// Kabsch): 50 of 50, median 0.17 degrees and 0.64 cm (docs/results.md); the medians
+    /// are held with a margin.
     #[test]
     fn the_default_model_registers_held_out_twenty_frame_pairs() {
         let outcomes = twenty_frame_outcomes();
@@ -238,10 +239,10 @@ mod held_out_rendered {
             "held-out gap 20: {within}/50 within 5 deg and 5 cm, median {rotation:.2} deg \
              {translation:.2} cm"
         );
-        assert!(within >= 40, "{within}/50 within 5 deg and 5 cm");
-        assert!(rotation < 0.7, "median rotation error {rotation} deg");
+        assert!(within >= 45, "{within}/50 within 5 deg and 5 cm");
+        assert!(rotation < 0.3, "median rotation error {rotation} deg");
         assert!(
-            translation < 2.0,
+            translation < 1.0,
             "median translation error {translation} cm"
         );
     }
@@ -284,7 +285,7 @@ mod sun3d {
 
     /// Goal (issue 7): every pair within 5 degrees and 5 cm. Asserted: the default model
     /// beats the identity and the untrained network in both medians, and holds what it
-    /// measurably reaches (15 of 30, median 1.39 degrees and 5.09 cm; docs/results.md)
+    /// measurably reaches (29 of 30, median 1.21 degrees and 3.83 cm; docs/results.md)
     /// with a small margin.
     #[test]
     fn the_default_model_beats_the_identity_and_the_untrained_network() {
@@ -325,9 +326,9 @@ mod sun3d {
         );
         assert!(ours_r < identity_r && ours_t < identity_t);
         assert!(ours_r < untrained_r && ours_t < untrained_t);
-        assert!(ours_r < 1.6, "median rotation error {ours_r} deg");
-        assert!(ours_t < 5.8, "median translation error {ours_t} cm");
-        assert!(within >= 13, "{within}/30 within 5 deg and 5 cm");
+        assert!(ours_r < 1.4, "median rotation error {ours_r} deg");
+        assert!(ours_t < 4.3, "median translation error {ours_t} cm");
+        assert!(within >= 27, "{within}/30 within 5 deg and 5 cm");
     }
 }
 
