@@ -386,6 +386,17 @@ pub fn export_model(run_dir: &Path, dest: &Path) -> Result<usize, TrainerError> 
     Ok(state.step)
 }
 
+/// The test-time settings of the ablation's `test-time` rows: the training input size
+/// and 50 coarse Sinkhorn iterations (pinned, so the table does not move with the library's
+/// defaults), the rest as [`RegistrarConfig::default`].
+pub fn ablation_registrar_config(image_size: u32) -> RegistrarConfig {
+    RegistrarConfig {
+        image_size,
+        coarse_iterations: 50,
+        ..RegistrarConfig::default()
+    }
+}
+
 /// The pairs of an evaluation set, loaded: `(sequence name, i, j, frames)`.
 struct PairSet {
     name: String,
@@ -620,9 +631,8 @@ pub fn run_ablation(options: &AblationOptions) -> Result<AblationReport, Trainer
                 Ok(Registrar::new(
                     model.net,
                     RegistrarConfig {
-                        image_size: size,
                         max_depth: config.data.max_depth,
-                        ..RegistrarConfig::default()
+                        ..ablation_registrar_config(size)
                     },
                 ))
             } else {
@@ -659,7 +669,8 @@ pub fn run_ablation(options: &AblationOptions) -> Result<AblationReport, Trainer
                 let records = cached_records(
                     &run_dir.join("eval").join(format!("{slug}-test-time.json")),
                     trained.steps,
-                    &key,
+                    // The test-time settings are part of what the cached rows measured.
+                    &format!("{key}|{:?}", r.config()),
                     || set.evaluate(&eval::Method::Registrar(r)),
                 )?;
                 test_time_rows[k].push(AblationRow {
