@@ -76,8 +76,8 @@ struct Args {
     /// Every pair (k, k + gap) instead of the UR&R pairs frames[::gap].
     #[arg(long)]
     sliding: bool,
-    /// Network input size (default: 128 for the test-time path, the training
-    /// configuration's for the training path).
+    /// Network input size (default: `RegistrarConfig::default()`'s for the test-time path,
+    /// the training configuration's for the training path).
     #[arg(long)]
     size: Option<u32>,
     /// The method's row name (default: ours, untrained, or the trained method's name).
@@ -181,7 +181,7 @@ fn main() -> Result<()> {
     let method = match args.pipeline {
         Pipeline::TestTime => {
             let config = RegistrarConfig {
-                image_size: args.size.unwrap_or(128),
+                image_size: args.size.unwrap_or(RegistrarConfig::default().image_size),
                 ..RegistrarConfig::default()
             };
             registrar = Registrar::new(net, config);
