@@ -2,27 +2,15 @@
 //! SyncMatch baseline) train two steps each at 64x64, are evaluated on a rendered held-out
 //! set, and a second run resumes without training or evaluating again.
 
+mod common;
+
 use std::path::PathBuf;
+
+use common::tiny_config;
 
 use anchorreg_trainer::ablate::{AblationOptions, HeldoutSpec, run_ablation, variant};
 use anchorreg_trainer::train::log::read_steps;
 use anchorreg_trainer::{Method, TrainConfig};
-
-fn tiny_config() -> TrainConfig {
-    let mut config = TrainConfig::cpu();
-    config.data.image_size = 64;
-    config.data.views = 3;
-    config.data.frame_gap = 8;
-    config.data.synthetic_scenes = 2;
-    config.data.synthetic_frames = 20;
-    config.data.synthetic_dir = "/nonexistent/anchorreg-test-synthetic".into();
-    config.pipeline.inner_iterations = 2;
-    config.pipeline.coarse_sinkhorn_iterations = 20;
-    config.pipeline.fine_sinkhorn_iterations = 10;
-    config.pipeline.max_anchors = 12;
-    config.pipeline.universe_size = 32;
-    config
-}
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("anchorreg-ablate-{name}-{}", std::process::id()));

@@ -3,14 +3,15 @@
 
 use anchorreg_geometry::Se3;
 use anchorreg_matching::ratio::ratio_matches;
+mod common;
+
 use anchorreg_network::{FeatureNetwork, NetworkConfig};
-use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
 use anchorreg_trainer::baselines::gt_anchors::sample_gt_anchors;
 use anchorreg_trainer::baselines::ratio::ratio_top_k;
 use anchorreg_trainer::baselines::{self, GT_DEPTH_TOLERANCE};
-use anchorreg_trainer::pipeline::clip::PreparedClip;
 use anchorreg_trainer::{Method, Tape, TrainConfig, TrainerError};
 use approx::assert_relative_eq;
+use common::rendered_clip;
 use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -26,22 +27,6 @@ fn tiny_config(method: Method) -> TrainConfig {
     config.pipeline.fine_sinkhorn_iterations = 10;
     config.pipeline.max_anchors = 20;
     config
-}
-
-fn rendered_clip(config: &TrainConfig) -> PreparedClip {
-    let settings = RenderSettings::square(128).unwrap();
-    let sequence =
-        SyntheticSequence::generate(3, 30, &settings, &SequenceConfig::for_image(128, 128), None)
-            .unwrap();
-    let gap = config.data.frame_gap;
-    let clip = sequence.clip(&[0, gap, 2 * gap]).unwrap();
-    PreparedClip::new(
-        &clip,
-        config.data.image_size,
-        config.data.max_depth,
-        Device::Cpu,
-    )
-    .unwrap()
 }
 
 fn network() -> FeatureNetwork {

@@ -1,10 +1,13 @@
 //! One forward and backward pass of the paper's method on a rendered clip.
 
+mod common;
+
 use anchorreg_network::{FeatureNetwork, NetworkConfig};
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
 use anchorreg_trainer::pipeline::clip::PreparedClip;
 use anchorreg_trainer::pipeline::forward;
 use anchorreg_trainer::{Tape, TrainConfig};
+use common::rendered_clip;
 use tch::{Device, Kind, Tensor};
 
 fn tiny_config() -> TrainConfig {
@@ -19,22 +22,6 @@ fn tiny_config() -> TrainConfig {
     config.pipeline.max_anchors = 12;
     config.pipeline.universe_size = 32;
     config
-}
-
-fn rendered_clip(config: &TrainConfig) -> PreparedClip {
-    let settings = RenderSettings::square(128).unwrap();
-    let sequence =
-        SyntheticSequence::generate(3, 30, &settings, &SequenceConfig::for_image(128, 128), None)
-            .unwrap();
-    let gap = config.data.frame_gap;
-    let clip = sequence.clip(&[0, gap, 2 * gap]).unwrap();
-    PreparedClip::new(
-        &clip,
-        config.data.image_size,
-        config.data.max_depth,
-        Device::Cpu,
-    )
-    .unwrap()
 }
 
 fn network(config: &NetworkConfig) -> FeatureNetwork {

@@ -2,6 +2,8 @@
 //! next step, non-finite steps are skipped and never checkpointed, runs stop on request,
 //! and the binary trains end to end.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
@@ -14,19 +16,8 @@ use anchorreg_trainer::{Tape, TrainConfig, TrainerError};
 use tch::{Device, Tensor};
 
 fn tiny_config() -> TrainConfig {
-    let mut config = TrainConfig::cpu();
-    config.data.image_size = 64;
-    config.data.views = 3;
-    config.data.frame_gap = 8;
-    config.data.synthetic_scenes = 2;
-    config.data.synthetic_frames = 20;
-    config.data.synthetic_dir = "/nonexistent/anchorreg-test-synthetic".into();
+    let mut config = common::tiny_config();
     config.pipeline.anchor_warmup_steps = 0;
-    config.pipeline.inner_iterations = 2;
-    config.pipeline.coarse_sinkhorn_iterations = 20;
-    config.pipeline.fine_sinkhorn_iterations = 10;
-    config.pipeline.max_anchors = 12;
-    config.pipeline.universe_size = 32;
     config.optim.steps = 2;
     config.optim.validate_every = 1;
     config.optim.checkpoint_every = 1;
