@@ -15,7 +15,9 @@
 //!    correspondence (soft-argmax);
 //! 4. confidence of a correspondence: plan mass of the coarse match times the heat map's
 //!    sharpness; hard matches keep those above `min_confidence`;
-//! 5. the pose by weighted Kabsch only (no RANSAC);
+//! 5. the pose by weighted Kabsch only (no RANSAC), by default re-solved three times with
+//!    Cauchy weights of the residuals (`robust_iterations`, beyond the paper; 0 gives the
+//!    paper's single Kabsch);
 //! 6. optionally, beyond the paper (`RegistrarConfig::inner_iterations > 0`): the
 //!    training-time inner iterations from that pose, with the strongest coarse matches as
 //!    the anchors (window Sinkhorn with the spatial-coherence and geometric costs, weighted
