@@ -29,7 +29,6 @@ use anchorreg_rgbd::FramePair;
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence, scene_seed};
 use anchorreg_rgbd::sampling::{sliding_pairs, urr_test_pairs};
 use anchorreg_rgbd::writer::{RenderManifest, SceneEntry, SequenceWriter};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use crate::TrainerError;
@@ -40,7 +39,7 @@ use crate::eval::{
 use crate::register::{Registrar, RegistrarConfig};
 use crate::train::checkpoint::{self, write_atomic};
 use crate::train::data::open_dataset;
-use crate::train::log::read_steps;
+use crate::train::log::{progress_bar, read_steps};
 use crate::train::{TrainRunOptions, run};
 
 /// Default training steps per variant: about 4 minutes of the CPU preset on 2 idle cores
@@ -588,21 +587,10 @@ pub fn run_ablation(options: &AblationOptions) -> Result<AblationReport, Trainer
         .filter(|v| v.method == Method::Ours)
         .count();
     let paths_per_set = options.variants.len() + if options.test_time { ours_count } else { 0 };
-    let bar = ProgressBar::with_draw_target(
-        Some((options.variants.len() + sets.len() * paths_per_set) as u64),
-        if options.progress {
-            ProgressDrawTarget::stderr()
-        } else {
-            ProgressDrawTarget::hidden()
-        },
-    );
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
-            .map_err(|e| TrainerError::Config {
-                reason: format!("progress bar template: {e}"),
-            })?
-            .progress_chars("=> "),
-    );
+    let bar = progress_bar(
+        (options.variants.len() + sets.len() * paths_per_set) as u64,
+        options.progress,
+    )?;
     bar.enable_steady_tick(std::time::Duration::from_millis(500));
 
     let mut training = Vec::new();

@@ -225,16 +225,7 @@ pub fn forward(
                 reason: format!("{name}: no frame pair has a Kabsch solution"),
             });
         }
-        let edges: Vec<Edge> = estimates
-            .iter()
-            .map(|(m, r, t)| Edge {
-                i: m.i,
-                j: m.j,
-                rotation: r.shallow_clone(),
-                translation: t.shallow_clone(),
-                confidence: m.confidence(),
-            })
-            .collect();
+        let edges = Edge::from_estimates(&estimates);
         let synced = synchronize_edges(tape, views, &edges, Some(&poses_wc))?;
         let mut loss = Tensor::zeros([], (Kind::Float, net.device()));
         let mut pairwise = Vec::new();

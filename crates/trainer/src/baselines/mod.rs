@@ -20,7 +20,7 @@ use crate::bridge::Tape;
 use crate::config::{Method, TrainConfig};
 use crate::kernels::SyncStepOp;
 use crate::pipeline::clip::PreparedClip;
-use crate::pipeline::inner::to_se3;
+use crate::pipeline::inner::{PairMatch, to_se3};
 use crate::pipeline::{self, StepOutput};
 use anchorreg_network::FeatureNetwork;
 
@@ -102,6 +102,23 @@ pub(crate) struct Edge {
     pub rotation: Tensor,
     pub translation: Tensor,
     pub confidence: Tensor,
+}
+
+impl Edge {
+    /// The edges of pairwise Kabsch estimates `(match, R_ij, t_ij)`, each weighted by the
+    /// mean soft-correspondence mass of its match.
+    pub(crate) fn from_estimates(estimates: &[(PairMatch, Tensor, Tensor)]) -> Vec<Edge> {
+        estimates
+            .iter()
+            .map(|(m, r, t)| Edge {
+                i: m.i,
+                j: m.j,
+                rotation: r.shallow_clone(),
+                translation: t.shallow_clone(),
+                confidence: m.confidence(),
+            })
+            .collect()
+    }
 }
 
 /// Synchronized camera-to-world poses `(R_wc [V,3,3], t_wc [V,3])` with gradient and on

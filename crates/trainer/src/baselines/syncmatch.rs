@@ -276,16 +276,7 @@ fn synchronized_loss(
     views: usize,
     estimates: &[(PairMatch, Tensor, Tensor)],
 ) -> Result<Registered, TrainerError> {
-    let edges: Vec<Edge> = estimates
-        .iter()
-        .map(|(m, r, t)| Edge {
-            i: m.i,
-            j: m.j,
-            rotation: r.shallow_clone(),
-            translation: t.shallow_clone(),
-            confidence: m.confidence(),
-        })
-        .collect();
+    let edges = Edge::from_estimates(estimates);
     let synced = synchronize_edges(tape, views, &edges, None)?;
     let device = estimates
         .first()

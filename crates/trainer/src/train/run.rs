@@ -17,12 +17,11 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use tch::Device;
 
 use super::checkpoint::{self, write_atomic};
 use super::data::{ClipSource, validation_clips};
-use super::log::{JsonLines, StepRecord, read_steps};
+use super::log::{JsonLines, StepRecord, progress_bar, read_steps};
 use super::plot::write_loss_plot;
 use super::step::Trainer;
 use super::validate::{ValidationRecord, validate};
@@ -135,21 +134,7 @@ pub fn run(
     let mut steps_log = JsonLines::open(&steps_path, start_step)?;
     let mut validation_log = JsonLines::open(&run_dir.join("validation.jsonl"), start_step + 1)?;
 
-    let bar = ProgressBar::with_draw_target(
-        Some(target as u64),
-        if options.progress {
-            ProgressDrawTarget::stderr()
-        } else {
-            ProgressDrawTarget::hidden()
-        },
-    );
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
-            .map_err(|e| TrainerError::Config {
-                reason: format!("progress bar template: {e}"),
-            })?
-            .progress_chars("=> "),
-    );
+    let bar = progress_bar(target as u64, options.progress)?;
     bar.set_position(start_step as u64);
 
     if start_step == 0 && !validation.is_empty() {
