@@ -28,13 +28,13 @@ use crate::{NetworkError, Result};
 /// The projections `W_Q`, `W_K`, `W_V` and (with distance embedding) `W_R`.
 #[derive(Debug)]
 pub struct AnchorAttention {
-    query: nn::Linear,
-    key: nn::Linear,
-    value: nn::Linear,
-    distance: Option<nn::Linear>,
+    pub(crate) query: nn::Linear,
+    pub(crate) key: nn::Linear,
+    pub(crate) value: nn::Linear,
+    pub(crate) distance: Option<nn::Linear>,
     dim: i64,
     embedding_dim: i64,
-    config: AttentionConfig,
+    pub(crate) config: AttentionConfig,
 }
 
 fn projection(p: nn::Path, c_in: i64, c_out: i64) -> nn::Linear {

@@ -36,6 +36,7 @@ pub mod error;
 pub mod gru;
 pub mod model;
 pub mod scalars;
+mod sparse;
 mod tensor_util;
 
 pub use attention::AnchorAttention;

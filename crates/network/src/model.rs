@@ -54,9 +54,9 @@ pub struct FeatureNetwork {
     pub(crate) config: NetworkConfig,
     pub(crate) initialization: Initialization,
     backbone: ResNetStem,
-    attention: AnchorAttention,
+    pub(crate) attention: AnchorAttention,
     coarse_head: Option<nn::Linear>,
-    fine_head: Option<nn::Linear>,
+    pub(crate) fine_head: Option<nn::Linear>,
     pose_gru: PoseGru,
     scalars: LearnedScalars,
 }
@@ -199,7 +199,7 @@ impl FeatureNetwork {
             .upsample_bilinear2d([size[2] * 2, size[3] * 2], false, None, None))
     }
 
-    fn embedding_for(&self, geometry: Option<&FlatGeometry>) -> Result<Option<Tensor>> {
+    pub(crate) fn embedding_for(&self, geometry: Option<&FlatGeometry>) -> Result<Option<Tensor>> {
         match (self.attention.uses_distance_embedding(), geometry) {
             (true, Some(g)) => Ok(Some(distance_embedding(
                 g,

@@ -187,6 +187,22 @@ impl Se3Json {
     }
 }
 
+/// The refinement windows of one registration, chosen on the host before any fine feature
+/// is computed.
+struct WindowSelection {
+    /// Per refined match: centre pixel `(u, v)` and flat index on frame `i`'s 1/2 grid, and
+    /// its coarse plan mass.
+    kept: Vec<(usize, usize, usize, f64)>,
+    /// Flat centre pixels on frame `i`'s 1/2 grid, one per kept match.
+    centre_index: Vec<i64>,
+    /// Flat window pixels on frame `j`'s 1/2 grid, `w^2` per kept match (clamped to the map).
+    window_index: Vec<i64>,
+    /// `(u, v)` of every window pixel.
+    coords: Vec<[f64; 2]>,
+    /// Whether a window pixel lies inside the map and has depth.
+    valid: Vec<bool>,
+}
+
 /// Registers RGB-D frames with a trained network: the library's entry point.
 ///
 /// ```
@@ -386,13 +402,29 @@ impl Registrar {
         times.coarse = clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
+        // The inner iterations read whole window maps; the paper's path reads only the
+        // centre pixels of frame i and the windows of frame j.
+        let full_map = cfg.inner_iterations > 0;
         let (correspondences, fine) = if matches.is_empty() {
             (Vec::new(), None)
         } else {
-            let fine = self.fine_descriptors(&prepared, &backbone.features, &matches)?;
-            let refined =
-                self.refine_matches(&prepared, &fine, &matches, temperature, source, target)?;
-            (refined, Some(fine))
+            let windows = self.select_windows(&prepared, &matches);
+            let fine = if full_map {
+                Some(self.fine_descriptors(&prepared, &backbone.features, &matches)?)
+            } else {
+                None
+            };
+            let refined = self.refine_matches(
+                &prepared,
+                &backbone.features,
+                fine.as_ref(),
+                &matches,
+                &windows,
+                temperature,
+                source,
+                target,
+            )?;
+            (refined, fine)
         };
         times.fine = clock.elapsed().as_secs_f64();
 
@@ -424,6 +456,30 @@ impl Registrar {
         &matches[..matches.len().min(self.config.max_embedding_anchors)]
     }
 
+    /// The anchor points of the distance embedding, `[2, K, 3]`: the depth points of the
+    /// strongest `max_embedding_anchors` matches in each frame.
+    fn embedding_anchors(
+        &self,
+        prepared: &PreparedClip,
+        matches: &[(usize, usize, f64)],
+    ) -> Tensor {
+        let (qi, qj) = (&prepared.quarter[0], &prepared.quarter[1]);
+        let anchors = self.anchor_matches(matches);
+        let k = anchors.len();
+        let mut points = Vec::with_capacity(2 * k * 3);
+        for frame in 0..2 {
+            for &(r, s, _) in anchors {
+                let p = if frame == 0 {
+                    qi.points[r]
+                } else {
+                    qj.points[s]
+                };
+                points.extend(p.map(|c| c as f32));
+            }
+        }
+        Tensor::from_slice(&points).view([2, k as i64, 3])
+    }
+
     /// The fine descriptor maps `[2, D, S/2, S/2]`: `Z` over the full 1/2-resolution map
     /// (as in training), with the distance embedding measured against the anchor matches.
     fn fine_descriptors(
@@ -432,48 +488,77 @@ impl Registrar {
         features: &Tensor,
         matches: &[(usize, usize, f64)],
     ) -> Result<Tensor, TrainerError> {
-        let (qi, qj) = (&prepared.quarter[0], &prepared.quarter[1]);
-        let fine = if self.net.attention().uses_distance_embedding() {
-            let anchors = self.anchor_matches(matches);
-            let k = anchors.len();
-            let mut points = Vec::with_capacity(2 * k * 3);
-            for frame in 0..2 {
-                for &(r, s, _) in anchors {
-                    let p = if frame == 0 {
-                        qi.points[r]
-                    } else {
-                        qj.points[s]
-                    };
-                    points.extend(p.map(|c| c as f32));
-                }
-            }
-            let anchors = Tensor::from_slice(&points).view([2, k as i64, 3]);
-            let geometry = AnchorGeometry {
-                points: &prepared.half_points,
-                point_valid: Some(&prepared.half_valid),
-                anchors: &anchors,
-                anchor_valid: None,
-            };
-            self.net.refine(features, Some(&geometry))?
-        } else {
-            self.net.refine(features, None)?
+        let anchors = self.embedding_anchors(prepared, matches);
+        let geometry = AnchorGeometry {
+            points: &prepared.half_points,
+            point_valid: Some(&prepared.half_valid),
+            anchors: &anchors,
+            anchor_valid: None,
         };
+        let geometry = self
+            .net
+            .attention()
+            .uses_distance_embedding()
+            .then_some(&geometry);
+        let fine = self.net.refine(features, geometry)?;
         Ok(self.net.fine_descriptors(&fine)?)
     }
 
-    /// Soft-argmax refinement of every match in one batch: the centre features of frame
-    /// `i` and the `w x w` window features of frame `j` are gathered on the tensor side and
-    /// correlated by one batched matrix product, so only the `M x w^2` correlations are
-    /// copied to the host, where the soft-argmax of each window runs.
-    fn refine_matches(
+    /// Fine descriptors `[P, D]` at the centre pixels of frame `i` and `[U, D]` at the
+    /// distinct window pixels of frame `j` only ([`FeatureNetwork::refine_at`]: the same
+    /// values as the rows of [`Self::fine_descriptors`]); `window_rows` maps every window
+    /// entry to its row.
+    fn sparse_descriptors(
         &self,
         prepared: &PreparedClip,
-        fine: &Tensor,
+        features: &Tensor,
         matches: &[(usize, usize, f64)],
-        temperature: f64,
-        source: &RgbdFrame,
-        target: &RgbdFrame,
-    ) -> Result<Vec<Correspondence>, TrainerError> {
+        windows: &WindowSelection,
+    ) -> Result<(Tensor, Tensor, Vec<i64>), TrainerError> {
+        let length = prepared.half[1].width * prepared.half[1].height;
+        let mut row_of = vec![-1i64; length];
+        let mut distinct = Vec::new();
+        let window_rows: Vec<i64> = windows
+            .window_index
+            .iter()
+            .map(|&p| {
+                let slot = &mut row_of[p as usize];
+                if *slot < 0 {
+                    *slot = distinct.len() as i64;
+                    distinct.push(p);
+                }
+                *slot
+            })
+            .collect();
+        let anchors = self.embedding_anchors(prepared, matches);
+        let geometry = AnchorGeometry {
+            points: &prepared.half_points,
+            point_valid: Some(&prepared.half_valid),
+            anchors: &anchors,
+            anchor_valid: None,
+        };
+        let geometry = self
+            .net
+            .attention()
+            .uses_distance_embedding()
+            .then_some(&geometry);
+        let rows = self.net.refine_at(
+            features,
+            geometry,
+            &[windows.centre_index.clone(), distinct],
+        )?;
+        let centres = self.net.fine_row_descriptors(&rows[0])?;
+        let targets = self.net.fine_row_descriptors(&rows[1])?;
+        Ok((centres, targets, window_rows))
+    }
+
+    /// The windows of the matches whose centre has depth and whose window holds a pixel
+    /// with depth (host side, before any feature is computed).
+    fn select_windows(
+        &self,
+        prepared: &PreparedClip,
+        matches: &[(usize, usize, f64)],
+    ) -> WindowSelection {
         let cfg = &self.config;
         let (qi, qj) = (&prepared.quarter[0], &prepared.quarter[1]);
         let (hi, hj) = (&prepared.half[0], &prepared.half[1]);
@@ -481,13 +566,13 @@ impl Registrar {
             |grid: &PointGrid, cell: usize| (2 * (cell % grid.width), 2 * (cell / grid.width));
         let half = (cfg.window / 2) as i64;
         let w2 = cfg.window * cfg.window;
-        // Host side: the windows of the matches whose centre has depth and whose window
-        // holds a pixel with depth.
-        let mut kept = Vec::with_capacity(matches.len());
-        let mut centre_index = Vec::with_capacity(matches.len());
-        let mut window_index = Vec::with_capacity(matches.len() * w2);
-        let mut coords = Vec::with_capacity(matches.len() * w2);
-        let mut valid = Vec::with_capacity(matches.len() * w2);
+        let mut selection = WindowSelection {
+            kept: Vec::with_capacity(matches.len()),
+            centre_index: Vec::with_capacity(matches.len()),
+            window_index: Vec::with_capacity(matches.len() * w2),
+            coords: Vec::with_capacity(matches.len() * w2),
+            valid: Vec::with_capacity(matches.len() * w2),
+        };
         for &(r, s, mass) in matches {
             let (ur, vr) = fine_pixel(qi, r);
             let (us, vs) = fine_pixel(qj, s);
@@ -495,7 +580,7 @@ impl Registrar {
             if !hi.valid[centre] {
                 continue;
             }
-            let start = valid.len();
+            let start = selection.valid.len();
             for dv in -half..=half {
                 for du in -half..=half {
                     let (u, v) = (us as i64 + du, vs as i64 + dv);
@@ -506,41 +591,77 @@ impl Registrar {
                         v.clamp(0, hj.height as i64 - 1) as usize,
                     );
                     let index = cv * hj.width + cu;
-                    window_index.push(index as i64);
-                    coords.push([cu as f64, cv as f64]);
-                    valid.push(inside && hj.valid[index]);
+                    selection.window_index.push(index as i64);
+                    selection.coords.push([cu as f64, cv as f64]);
+                    selection.valid.push(inside && hj.valid[index]);
                 }
             }
-            if !valid[start..].iter().any(|v| *v) {
-                window_index.truncate(start);
-                coords.truncate(start);
-                valid.truncate(start);
+            if !selection.valid[start..].iter().any(|v| *v) {
+                selection.window_index.truncate(start);
+                selection.coords.truncate(start);
+                selection.valid.truncate(start);
                 continue;
             }
-            kept.push((ur, vr, centre, mass));
-            centre_index.push(centre as i64);
+            selection.kept.push((ur, vr, centre, mass));
+            selection.centre_index.push(centre as i64);
         }
+        selection
+    }
+
+    /// Soft-argmax refinement of every match in one batch: the centre features of frame
+    /// `i` and the `w x w` window features of frame `j` (from the full maps `fine` where
+    /// given, else computed at those pixels only) are correlated by one batched matrix
+    /// product, so only the `M x w^2` correlations are copied to the host, where the
+    /// soft-argmax of each window runs.
+    fn refine_matches(
+        &self,
+        prepared: &PreparedClip,
+        features: &Tensor,
+        fine: Option<&Tensor>,
+        matches: &[(usize, usize, f64)],
+        selection: &WindowSelection,
+        temperature: f64,
+        source: &RgbdFrame,
+        target: &RgbdFrame,
+    ) -> Result<Vec<Correspondence>, TrainerError> {
+        let (hi, hj) = (&prepared.half[0], &prepared.half[1]);
+        let w2 = self.config.window * self.config.window;
+        let kept = &selection.kept;
         if kept.is_empty() {
             return Ok(Vec::new());
         }
+        let (coords, valid) = (&selection.coords, &selection.valid);
         // Tensor side: [M, D] centres, [M, w^2, D] windows, [M, w^2] correlations.
-        let d = fine.size()[1];
-        let maps = fine.view([2, d, -1]);
-        let centres = maps
-            .get(0)
-            .index_select(
-                1,
-                &Tensor::from_slice(&centre_index).to_device(fine.device()),
-            )
-            .transpose(0, 1);
-        let windows = maps
-            .get(1)
-            .index_select(
-                1,
-                &Tensor::from_slice(&window_index).to_device(fine.device()),
-            )
-            .transpose(0, 1)
-            .view([kept.len() as i64, w2 as i64, d]);
+        let (centres, windows) = match fine {
+            Some(fine) => {
+                let device = fine.device();
+                let d = fine.size()[1];
+                let maps = fine.view([2, d, -1]);
+                let centres = maps
+                    .get(0)
+                    .index_select(
+                        1,
+                        &Tensor::from_slice(&selection.centre_index).to_device(device),
+                    )
+                    .transpose(0, 1);
+                let windows = maps
+                    .get(1)
+                    .index_select(
+                        1,
+                        &Tensor::from_slice(&selection.window_index).to_device(device),
+                    )
+                    .transpose(0, 1);
+                (centres, windows)
+            }
+            None => {
+                let (centres, targets, rows) =
+                    self.sparse_descriptors(prepared, features, matches, selection)?;
+                let index = Tensor::from_slice(&rows).to_device(targets.device());
+                (centres, targets.index_select(0, &index))
+            }
+        };
+        let d = centres.size()[1];
+        let windows = windows.view([kept.len() as i64, w2 as i64, d]);
         let correlation = host(&windows.bmm(&centres.unsqueeze(2)))?;
         let mut out = Vec::with_capacity(kept.len());
         for (k, &(ur, vr, centre, mass)) in kept.iter().enumerate() {
