@@ -142,6 +142,7 @@ fn bench_register(extra: &[String]) -> Result<()> {
         ]);
         run(peer, &format!("SIFT + RANSAC peer at {size}"))?;
         let mut ours = cargo_with_torch(&torch);
+        registration_threads(&mut ours);
         ours.env("RAYON_NUM_THREADS", "2").args([
             "run",
             "--release",
@@ -186,10 +187,36 @@ pub fn render(args: &[String]) -> Result<()> {
     run(command, "anchorreg-render")
 }
 
+/// The trainer's binaries that only register frames (nothing is trained).
+const REGISTRATION_BINARIES: &[&str] = &[
+    "anchorreg",
+    "anchorreg-eval",
+    "anchorreg-demo",
+    "anchorreg-register-bench",
+];
+
+/// libtorch threads for registration: every core, with OpenMP's passive waiting, unless the
+/// user set `OMP_NUM_THREADS` or `OMP_WAIT_POLICY`. Passive waiting removes the barrier
+/// stalls behind the one-thread default of training (a test-time pair at 128: 0.237 s
+/// with two passive threads, 0.228 s with one, under load average 7; 0.05 s against
+/// 0.065-0.078 s on an idle machine; docs/benchmarks.md).
+fn registration_threads(command: &mut Command) {
+    if std::env::var_os("OMP_NUM_THREADS").is_none_or(|v| v.is_empty()) {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        command.env("OMP_NUM_THREADS", cores.to_string());
+    }
+    if std::env::var_os("OMP_WAIT_POLICY").is_none_or(|v| v.is_empty()) {
+        command.env("OMP_WAIT_POLICY", "PASSIVE");
+    }
+}
+
 /// Runs a binary of the trainer crate (release build) with the libtorch environment.
 pub fn run_trainer_binary(binary: &str, args: &[String]) -> Result<()> {
     let torch = Libtorch::ensure()?;
     let mut command = cargo_with_torch(&torch);
+    if REGISTRATION_BINARIES.contains(&binary) {
+        registration_threads(&mut command);
+    }
     command.args([
         "run",
         "--release",

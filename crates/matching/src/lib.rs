@@ -12,6 +12,7 @@ pub mod hard_match;
 pub mod multimatch;
 pub mod ratio;
 pub mod refine;
+pub mod similarity;
 pub mod sinkhorn;
 pub mod windows;
 

@@ -4,7 +4,7 @@
 use anchorreg_matching::MatchingError;
 use anchorreg_matching::sinkhorn::{
     SinkhornOptions, SinkhornOutput, SinkhornProblem, SinkhornScalar, sinkhorn, sinkhorn_batch,
-    sinkhorn_log,
+    sinkhorn_into, sinkhorn_log,
 };
 use approx::assert_relative_eq;
 use rand::{Rng, SeedableRng};
@@ -194,6 +194,25 @@ mod dustbin {
 
 mod agreement {
     use super::*;
+
+    #[test]
+    fn a_reused_plan_buffer_gives_the_same_plan_whatever_it_held() {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        // Too short, too long and poisoned buffers; a large problem runs chunked in parallel.
+        for (m, n, buffer) in [
+            (9, 4, vec![f64::NAN; 3]),
+            (9, 4, vec![f64::INFINITY; 500]),
+            (300, 280, vec![-1.0; 301 * 281]),
+        ] {
+            let s = random_scores(&mut rng, m, n, 4.0);
+            let problem = SinkhornProblem::new(&s, m, n, 0.2);
+            let opts = SinkhornOptions::to_tolerance(1e-9, 30);
+            let fresh = sinkhorn(&problem, &opts).unwrap();
+            let reused = sinkhorn_into(&problem, &opts, buffer).unwrap();
+            assert_eq!(reused.plan.len(), (m + 1) * (n + 1));
+            assert_eq!(reused, fresh, "{m} x {n}");
+        }
+    }
 
     #[test]
     fn fast_matches_reference_f64_iterate_for_iterate() {

@@ -136,31 +136,36 @@ impl FeatureNetwork {
             Some(g) => Some(g.flatten(n, big_h, big_w, device)?),
             None => None,
         };
-        // [N, C, L]: r_p W_R for every pixel (keys) where the distance embedding is on, in
-        // the channel-major layout of the upsampled maps (the matmul reads `r` transposed).
+        // [N, L, C]: r_p W_R for every pixel (keys) where the distance embedding is on.
         let distance_term = match (self.embedding_for(flat.as_ref())?, &attention.distance) {
-            (Some(r), Some(w_r)) => Some(w_r.ws.matmul(&r.transpose(1, 2))),
+            (Some(r), Some(w_r)) => Some(r.apply(w_r)),
             _ => None,
         };
         let f = features.to_device(device).to_kind(Kind::Float);
         // [N, h*w, C] rows of f and of its key and value projections at 1/4 resolution.
         let rows = f.view([n, c, h * w]).permute([0, 2, 1]).contiguous();
-        let keys_low = attention.key.ws.matmul(&f.view([n, c, h * w]));
+        let keys_low = rows.apply(&attention.key);
         let values_low = rows.apply(&attention.value);
         let keys = keys_low
+            .permute([0, 2, 1])
             .view([n, c, h, w])
             .upsample_bilinear2d([big_h, big_w], false, None, None)
-            .view([n, c, length]);
+            .view([n, c, length])
+            .permute([0, 2, 1]);
         let keys = match &distance_term {
             Some(rw) => keys + rw,
             None => keys,
         };
-        // phi = elu + 1; the constant is added after the sums: every 1/4-resolution cell
-        // receives bilinear weight 2 x 2 in total (B^T 1 = 4), every pixel counts once.
+        // phi = elu + 1; the constant joins after the sums: every pixel counts once in
+        // k_sum, and every 1/4-resolution cell receives bilinear weight 2 x 2 in all
+        // (B^T 1 = 4).
         let elu_k = keys.elu();
-        let k_sum = elu_k.sum_dim_intlist([2].as_slice(), false, Kind::Float) + length as f64;
+        let k_sum = elu_k.sum_dim_intlist([1].as_slice(), true, Kind::Float) + length as f64;
         let phi_k_low = Tensor::upsample_bilinear2d_backward(
-            &elu_k.view([n, c, big_h, big_w]),
+            &elu_k
+                .permute([0, 2, 1])
+                .contiguous()
+                .view([n, c, big_h, big_w]),
             [big_h, big_w],
             [n, c, h, w],
             false,
@@ -177,12 +182,12 @@ impl FeatureNetwork {
             let q = match &distance_term {
                 Some(rw) => {
                     let index = Tensor::from_slice(list).to_device(device);
-                    q + rw.get(i).index_select(1, &index).transpose(0, 1)
+                    q + rw.get(i).index_select(0, &index)
                 }
                 None => q,
             };
             let phi_q = q.elu() + 1.0;
-            let normaliser = phi_q.matmul(&k_sum.get(i).unsqueeze(1));
+            let normaliser = phi_q.matmul(&k_sum.get(i).transpose(0, 1));
             let attended = phi_q.matmul(&kv.get(i)) / normaliser.clamp_min(1e-12);
             out.push(if attention.config.residual {
                 x + attended

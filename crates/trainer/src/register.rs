@@ -31,13 +31,15 @@
 //! camera `j`.
 
 use std::path::Path;
+use std::sync::Mutex;
 use std::time::Instant;
 
 use anchorreg_geometry::Se3;
 use anchorreg_geometry::kabsch::kabsch;
 use anchorreg_geometry::sync::{PairwisePose, SyncOptions, synchronize};
 use anchorreg_matching::refine::{RefineProblem, soft_argmax};
-use anchorreg_matching::sinkhorn::{SinkhornOptions, SinkhornProblem, sinkhorn};
+use anchorreg_matching::similarity::similarity_scores;
+use anchorreg_matching::sinkhorn::{SinkhornOptions, SinkhornProblem, sinkhorn_into};
 use anchorreg_network::{AnchorGeometry, FeatureNetwork};
 use anchorreg_rgbd::preprocess::center_square;
 use anchorreg_rgbd::{Clip, RgbdFrame};
@@ -89,11 +91,12 @@ impl Default for RegistrarConfig {
     fn default() -> Self {
         Self {
             // The paper's input size: with the default model 128 leaves about half the
-            // held-out rendered pairs within 5 degrees and 5 cm, 256 about 85 %; 10 coarse
-            // iterations give the same poses as 50 (docs/results.md, "Default model").
+            // held-out rendered pairs within 5 degrees and 5 cm, 256 about 85 %. From 1 to
+            // 10 coarse iterations give the same accuracy at 256 (the plan's mutual maxima
+            // settle first); 3 keep a margin and cost a third of 10 (docs/results.md).
             image_size: 256,
             max_depth: 6.0,
-            coarse_iterations: 10,
+            coarse_iterations: 3,
             match_threshold: 0.0,
             max_matches: 400,
             max_embedding_anchors: 64,
@@ -224,6 +227,15 @@ struct WindowSelection {
 pub struct Registrar {
     net: FeatureNetwork,
     config: RegistrarConfig,
+    coarse_scratch: Mutex<CoarseScratch>,
+}
+
+/// The coarse matching's `m x n` buffers (67 MB each at 256 x 256 input), kept between
+/// registrations so that their pages are not faulted in again for every pair.
+#[derive(Debug, Default)]
+struct CoarseScratch {
+    scores: Vec<f32>,
+    plan: Vec<f32>,
 }
 
 fn host(t: &Tensor) -> Result<Vec<f64>, TrainerError> {
@@ -257,6 +269,7 @@ pub const COARSE_TOLERANCE: f64 = 1e-5;
 /// plan mass at least `match_threshold` and depth in both cells, strongest first, at most
 /// `max_matches`. Returns `(cell in i, cell in j, plan mass)`.
 fn coarse_matches(
+    scratch: &mut CoarseScratch,
     descriptors: &Tensor,
     temperature: f64,
     dustbin: f64,
@@ -265,21 +278,45 @@ fn coarse_matches(
     cfg: &RegistrarConfig,
 ) -> Result<Vec<(usize, usize, f64)>, TrainerError> {
     let size = descriptors.size();
-    let flat = descriptors.view([size[0], size[1], -1]);
-    let scores = flat.get(0).transpose(0, 1).matmul(&flat.get(1)) / temperature;
-    let scores = Vec::<f32>::try_from(
-        scores
+    let (d, cells) = (size[1], size[2] * size[3]);
+    // Only the descriptors (2 x D x cells) cross to the host; the m x n scores are written
+    // straight into the buffer the Sinkhorn reads.
+    let host = Vec::<f32>::try_from(
+        descriptors
             .to_device(tch::Device::Cpu)
             .to_kind(Kind::Float)
             .contiguous()
             .view([-1]),
     )
-    .map_err(TrainerError::torch("coarse scores to host"))?;
+    .map_err(TrainerError::torch("coarse descriptors to host"))?;
+    let cells = usize::try_from(cells).unwrap_or(0);
+    let d = usize::try_from(d).unwrap_or(0);
+    let (frame_i, frame_j) = host.split_at(d * cells);
+    let scores = &mut scratch.scores;
+    similarity_scores(
+        frame_i,
+        frame_j,
+        d,
+        cells,
+        cells,
+        (1.0 / temperature) as f32,
+        scores,
+    )
+    .map_err(|e| TrainerError::Kernel {
+        op: "coarse scores".into(),
+        reason: e.to_string(),
+    })?;
     let (m, n) = (qi.points.len(), qj.points.len());
-    let problem = SinkhornProblem::new(&scores, m, n, dustbin as f32);
-    let plan = sinkhorn(
+    if (m, n) != (cells, cells) {
+        return Err(TrainerError::Data {
+            reason: format!("coarse grids of {m} and {n} cells for descriptor maps of {cells}"),
+        });
+    }
+    let problem = SinkhornProblem::new(scores, m, n, dustbin as f32);
+    let plan = sinkhorn_into(
         &problem,
         &SinkhornOptions::to_tolerance(COARSE_TOLERANCE, cfg.coarse_iterations.max(1)),
+        std::mem::take(&mut scratch.plan),
     )
     .map_err(|e| TrainerError::Kernel {
         op: "coarse sinkhorn".into(),
@@ -289,6 +326,7 @@ fn coarse_matches(
         .into_iter()
         .filter(|&(r, s, _)| qi.valid[r] && qj.valid[s])
         .collect();
+    scratch.plan = plan.plan;
     matches.sort_by(|a, b| b.2.total_cmp(&a.2));
     matches.truncate(cfg.max_matches);
     Ok(matches)
@@ -300,25 +338,46 @@ fn coarse_matches(
 /// yields its strongest matches; ties go to the first index. The same matches as
 /// `hard_match::from_plan` with `mutual` and without `slack` on the inner block, in one
 /// row-major pass over the `f32` plan (no inner copy, no strided column scan: at 256 x 256
-/// input the plan has 4097^2 entries).
+/// input the plan has 4097^2 entries), split into row blocks scanned in parallel whose
+/// column maxima are merged in row order.
 fn mutual_best(plan: &[f32], m: usize, n: usize, threshold: f64) -> Vec<(usize, usize, f64)> {
+    use rayon::prelude::*;
+    type Best = (f32, usize);
+    const BLOCKS: usize = 8;
     let c = n + 1;
-    let mut col_best = vec![(f32::NEG_INFINITY, usize::MAX); n];
-    let mut row_best = Vec::with_capacity(m);
-    for i in 0..m {
-        let mut best = (f32::NEG_INFINITY, usize::MAX);
-        for (j, (&v, cb)) in plan[i * c..i * c + n].iter().zip(&mut col_best).enumerate() {
-            if v > best.0 {
-                best = (v, j);
+    let rows_per_block = m.div_ceil(BLOCKS).max(1);
+    let scan = |block: usize| -> (Vec<Best>, Vec<Best>) {
+        let rows = block * rows_per_block..((block + 1) * rows_per_block).min(m);
+        let mut col_best = vec![(f32::NEG_INFINITY, usize::MAX); n];
+        let mut row_best = Vec::with_capacity(rows.len());
+        for i in rows {
+            let mut best = (f32::NEG_INFINITY, usize::MAX);
+            for (j, (&v, cb)) in plan[i * c..i * c + n].iter().zip(&mut col_best).enumerate() {
+                if v > best.0 {
+                    best = (v, j);
+                }
+                if v > cb.0 {
+                    *cb = (v, i);
+                }
             }
-            if v > cb.0 {
-                *cb = (v, i);
+            row_best.push(best);
+        }
+        (row_best, col_best)
+    };
+    let blocks = m.div_ceil(rows_per_block);
+    let scanned: Vec<(Vec<Best>, Vec<Best>)> = (0..blocks).into_par_iter().map(scan).collect();
+    // Earlier blocks hold smaller rows: a later block wins a column only with a larger value.
+    let mut col_best = vec![(f32::NEG_INFINITY, usize::MAX); n];
+    for (_, block_cols) in &scanned {
+        for (best, &candidate) in col_best.iter_mut().zip(block_cols) {
+            if candidate.0 > best.0 {
+                *best = candidate;
             }
         }
-        row_best.push(best);
     }
-    row_best
+    scanned
         .into_iter()
+        .flat_map(|(rows, _)| rows)
         .enumerate()
         .filter(|&(i, (v, j))| j < n && f64::from(v) >= threshold && col_best[j].1 == i)
         .map(|(i, (v, j))| (i, j, f64::from(v)))
@@ -328,7 +387,11 @@ fn mutual_best(plan: &[f32], m: usize, n: usize, threshold: f64) -> Vec<(usize, 
 impl Registrar {
     /// A registrar over a network.
     pub fn new(net: FeatureNetwork, config: RegistrarConfig) -> Self {
-        Self { net, config }
+        Self {
+            net,
+            config,
+            coarse_scratch: Mutex::default(),
+        }
     }
 
     /// Loads the network from a checkpoint written by the trainer.
@@ -391,7 +454,14 @@ impl Registrar {
         let scalars = self.net.scalars();
         let temperature = scalars.temperature().double_value(&[]);
         let (qi, qj) = (&prepared.quarter[0], &prepared.quarter[1]);
+        // A registration that panicked mid-way leaves only stale buffer contents, which
+        // every use overwrites.
+        let mut scratch = self
+            .coarse_scratch
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let matches = coarse_matches(
+            &mut scratch,
             &descriptors,
             temperature,
             scalars.coarse_dustbin().double_value(&[]),
@@ -399,32 +469,30 @@ impl Registrar {
             qj,
             cfg,
         )?;
+        drop(scratch);
         times.coarse = clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
-        // The inner iterations read whole window maps; the paper's path reads only the
-        // centre pixels of frame i and the windows of frame j.
-        let full_map = cfg.inner_iterations > 0;
-        let (correspondences, fine) = if matches.is_empty() {
-            (Vec::new(), None)
+        // The paper's path reads only the centre pixels of frame i and the windows of
+        // frame j; the optional inner iterations read whole window maps.
+        let correspondences = if matches.is_empty() {
+            Vec::new()
         } else {
             let windows = self.select_windows(&prepared, &matches);
-            let fine = if full_map {
-                Some(self.fine_descriptors(&prepared, &backbone.features, &matches)?)
-            } else {
-                None
-            };
-            let refined = self.refine_matches(
+            self.refine_matches(
                 &prepared,
                 &backbone.features,
-                fine.as_ref(),
                 &matches,
                 &windows,
                 temperature,
                 source,
                 target,
-            )?;
-            (refined, fine)
+            )?
+        };
+        let fine = if cfg.inner_iterations > 0 && !matches.is_empty() {
+            Some(self.fine_descriptors(&prepared, &backbone.features, &matches)?)
+        } else {
+            None
         };
         times.fine = clock.elapsed().as_secs_f64();
 
@@ -609,15 +677,13 @@ impl Registrar {
     }
 
     /// Soft-argmax refinement of every match in one batch: the centre features of frame
-    /// `i` and the `w x w` window features of frame `j` (from the full maps `fine` where
-    /// given, else computed at those pixels only) are correlated by one batched matrix
-    /// product, so only the `M x w^2` correlations are copied to the host, where the
-    /// soft-argmax of each window runs.
+    /// `i` and the `w x w` window features of frame `j`, computed at those pixels only, are
+    /// correlated by one batched matrix product, so only the `M x w^2` correlations are
+    /// copied to the host, where the soft-argmax of each window runs.
     fn refine_matches(
         &self,
         prepared: &PreparedClip,
         features: &Tensor,
-        fine: Option<&Tensor>,
         matches: &[(usize, usize, f64)],
         selection: &WindowSelection,
         temperature: f64,
@@ -632,34 +698,10 @@ impl Registrar {
         }
         let (coords, valid) = (&selection.coords, &selection.valid);
         // Tensor side: [M, D] centres, [M, w^2, D] windows, [M, w^2] correlations.
-        let (centres, windows) = match fine {
-            Some(fine) => {
-                let device = fine.device();
-                let d = fine.size()[1];
-                let maps = fine.view([2, d, -1]);
-                let centres = maps
-                    .get(0)
-                    .index_select(
-                        1,
-                        &Tensor::from_slice(&selection.centre_index).to_device(device),
-                    )
-                    .transpose(0, 1);
-                let windows = maps
-                    .get(1)
-                    .index_select(
-                        1,
-                        &Tensor::from_slice(&selection.window_index).to_device(device),
-                    )
-                    .transpose(0, 1);
-                (centres, windows)
-            }
-            None => {
-                let (centres, targets, rows) =
-                    self.sparse_descriptors(prepared, features, matches, selection)?;
-                let index = Tensor::from_slice(&rows).to_device(targets.device());
-                (centres, targets.index_select(0, &index))
-            }
-        };
+        let (centres, targets, rows) =
+            self.sparse_descriptors(prepared, features, matches, selection)?;
+        let windows =
+            targets.index_select(0, &Tensor::from_slice(&rows).to_device(targets.device()));
         let d = centres.size()[1];
         let windows = windows.view([kept.len() as i64, w2 as i64, d]);
         let correlation = host(&windows.bmm(&centres.unsqueeze(2)))?;
@@ -866,7 +908,7 @@ mod tests {
     #[test]
     fn mutual_best_equals_the_matching_crates_mutual_hard_matches() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        for (m, n) in [(1, 1), (3, 5), (17, 9), (40, 40)] {
+        for (m, n) in [(1, 1), (3, 5), (17, 9), (40, 40), (0, 4), (4, 0)] {
             // Augmented plan with a dustbin row and column that must not take part; a few
             // duplicated values exercise the first-index tie rule.
             let mut plan: Vec<f32> = (0..(m + 1) * (n + 1))

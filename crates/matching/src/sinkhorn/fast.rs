@@ -60,8 +60,31 @@ pub fn sinkhorn<T: SinkhornScalar>(
     problem: &SinkhornProblem<'_, T>,
     options: &SinkhornOptions,
 ) -> Result<SinkhornOutput<T>, MatchingError> {
+    sinkhorn_into(problem, options, Vec::new())
+}
+
+/// [`sinkhorn`] with the plan written into `buffer` (resized to `(m + 1) x (n + 1)`, its
+/// contents overwritten), so that a caller solving many problems of one size reuses one
+/// allocation by passing the previous output's `plan` back. At 4096 x 4096 the plan is
+/// 67 MB in `f32`, and a fresh one costs its page faults on every call.
+///
+/// ```
+/// use anchorreg_matching::sinkhorn::{SinkhornOptions, SinkhornProblem, sinkhorn, sinkhorn_into};
+/// let scores = [2.0f32, 0.1, 0.3, 1.5];
+/// let problem = SinkhornProblem::new(&scores, 2, 2, 0.0);
+/// let options = SinkhornOptions::fixed(20);
+/// let first = sinkhorn_into(&problem, &options, Vec::new())?;
+/// let again = sinkhorn_into(&problem, &options, first.plan.clone())?;
+/// assert_eq!(again.plan, sinkhorn(&problem, &options)?.plan);
+/// # Ok::<(), anchorreg_matching::MatchingError>(())
+/// ```
+pub fn sinkhorn_into<T: SinkhornScalar>(
+    problem: &SinkhornProblem<'_, T>,
+    options: &SinkhornOptions,
+    buffer: Vec<T>,
+) -> Result<SinkhornOutput<T>, MatchingError> {
     let ck = check(problem, options)?;
-    let mut st = State::new(problem.scores, problem.dustbin, &ck);
+    let mut st = State::new(problem.scores, problem.dustbin, &ck, buffer);
     st.log_step();
     let mut iterations = options.max_iterations;
     for it in 1..options.max_iterations {
@@ -142,8 +165,11 @@ fn score_row<'s, T>(
 }
 
 impl<'a, T: SinkhornScalar> State<'a, T> {
-    fn new(scores: &'a [T], alpha: T, ck: &'a Checked<T>) -> Self {
+    /// `kernel` becomes the kernel (and finally the plan) buffer: every entry is written by
+    /// the first [`Self::log_step`] before it is read, so its old contents do not matter.
+    fn new(scores: &'a [T], alpha: T, ck: &'a Checked<T>, mut kernel: Vec<T>) -> Self {
         let (r, c) = (ck.m + 1, ck.n + 1);
+        kernel.resize(r * c, T::ZERO);
         let chunks = (r * c / CHUNK_ENTRIES).clamp(1, MAX_CHUNKS).min(r);
         let rows_per_chunk = r.div_ceil(chunks);
         let chunks = r.div_ceil(rows_per_chunk);
@@ -153,7 +179,7 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             ck,
             r,
             c,
-            k: vec![T::ZERO; r * c],
+            k: kernel,
             big_f: vec![T::ZERO; r],
             big_g: vec![T::ZERO; c],
             u: vec![T::ONE; r],

@@ -649,6 +649,16 @@ fn profile(args: &SpeedArgs) -> Result<()> {
                 .forward_with_kernel(&tokens_c, Some(&emb), None, false)?;
             Ok(())
         })?;
+        // The test-time path's sparse refinement: 400 centres in frame 0, 60 % of frame 1.
+        let length = sz[2] * sz[3];
+        let pixels = vec![
+            (0..length).step_by(10).take(400).collect::<Vec<i64>>(),
+            (0..length).filter(|p| p % 5 < 3).collect::<Vec<i64>>(),
+        ];
+        time("refine_at (400 + 60 %)", &mut || {
+            let _ = net.refine_at(&backbone.features, Some(&geometry), &pixels)?;
+            Ok(())
+        })?;
         let fine = net.refine(&backbone.features, Some(&geometry))?;
         time("fine descriptors", &mut || {
             let _ = net.fine_descriptors(&fine)?;
