@@ -198,8 +198,8 @@ const REGISTRATION_BINARIES: &[&str] = &[
 /// libtorch threads for registration: every core, with OpenMP's passive waiting, unless the
 /// user set `OMP_NUM_THREADS` or `OMP_WAIT_POLICY`. Passive waiting removes the barrier
 /// stalls behind the one-thread default of training (a test-time pair at 128: 0.237 s
-/// with two passive threads, 0.228 s with one, under load average 7; 0.05 s against
-/// 0.065-0.078 s on an idle machine; docs/benchmarks.md).
+/// with two passive threads, 0.228 s with one, under load average 7; on an idle machine
+/// 0.069 against 0.074 s at 128 and 0.30 against 0.41 s at 256; docs/benchmarks.md).
 fn registration_threads(command: &mut Command) {
     if std::env::var_os("OMP_NUM_THREADS").is_none_or(|v| v.is_empty()) {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
