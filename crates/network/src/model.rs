@@ -177,8 +177,8 @@ impl FeatureNetwork {
         self.backbone.forward_t(images, train)
     }
 
-    /// `F_i [N, 128, h, w]` upsampled bilinearly to `[N, 128, 2h, 2w]`.
-    pub fn upsample_features(&self, features: &Tensor) -> Result<Tensor> {
+    /// Checks `F_i` (`[N >= 1, 128, h >= 1, w >= 1]`, finite floats) and returns its shape.
+    pub(crate) fn feature_shape(features: &Tensor) -> Result<Vec<i64>> {
         ensure_shape(
             features,
             "features",
@@ -193,6 +193,12 @@ impl FeatureNetwork {
                 expected: "[N >= 1, 128, h >= 1, w >= 1]".to_string(),
             });
         }
+        Ok(size)
+    }
+
+    /// `F_i [N, 128, h, w]` upsampled bilinearly to `[N, 128, 2h, 2w]`.
+    pub fn upsample_features(&self, features: &Tensor) -> Result<Tensor> {
+        let size = Self::feature_shape(features)?;
         Ok(features
             .to_device(self.device())
             .to_kind(Kind::Float)

@@ -23,7 +23,7 @@ use tch::{Kind, Tensor};
 use crate::config::FEATURE_CHANNELS;
 use crate::embedding::AnchorGeometry;
 use crate::model::FeatureNetwork;
-use crate::tensor_util::{ensure_float, ensure_shape};
+use crate::tensor_util::ensure_shape;
 use crate::{NetworkError, Result};
 
 /// Source pixel of a 2x bilinear upsampling (`align_corners = false`) along one axis:
@@ -92,17 +92,11 @@ impl FeatureNetwork {
         geometry: Option<&AnchorGeometry<'_>>,
         pixels: &[Vec<i64>],
     ) -> Result<Vec<Tensor>> {
-        ensure_shape(
-            features,
-            "features",
-            &[None, Some(FEATURE_CHANNELS), None, None],
-        )?;
-        ensure_float(features, "features")?;
-        let size = features.size();
+        let size = Self::feature_shape(features)?;
         let (n, c, h, w) = (size[0], size[1], size[2], size[3]);
         let (big_h, big_w) = (2 * h, 2 * w);
         let length = big_h * big_w;
-        if n < 1 || h < 1 || w < 1 || pixels.len() as i64 != n {
+        if pixels.len() as i64 != n {
             return Err(NetworkError::InputShape {
                 name: "pixels",
                 found: vec![pixels.len() as i64],

@@ -548,6 +548,24 @@ impl Registrar {
         Tensor::from_slice(&points).view([2, k as i64, 3])
     }
 
+    /// The geometry of the distance embedding on the 1/2-resolution grids, against
+    /// `anchors` ([`Self::embedding_anchors`]); `None` where the network has no embedding.
+    fn embedding_geometry<'a>(
+        &self,
+        prepared: &'a PreparedClip,
+        anchors: &'a Tensor,
+    ) -> Option<AnchorGeometry<'a>> {
+        self.net
+            .attention()
+            .uses_distance_embedding()
+            .then_some(AnchorGeometry {
+                points: &prepared.half_points,
+                point_valid: Some(&prepared.half_valid),
+                anchors,
+                anchor_valid: None,
+            })
+    }
+
     /// The fine descriptor maps `[2, D, S/2, S/2]`: `Z` over the full 1/2-resolution map
     /// (as in training), with the distance embedding measured against the anchor matches.
     fn fine_descriptors(
@@ -557,18 +575,8 @@ impl Registrar {
         matches: &[(usize, usize, f64)],
     ) -> Result<Tensor, TrainerError> {
         let anchors = self.embedding_anchors(prepared, matches);
-        let geometry = AnchorGeometry {
-            points: &prepared.half_points,
-            point_valid: Some(&prepared.half_valid),
-            anchors: &anchors,
-            anchor_valid: None,
-        };
-        let geometry = self
-            .net
-            .attention()
-            .uses_distance_embedding()
-            .then_some(&geometry);
-        let fine = self.net.refine(features, geometry)?;
+        let geometry = self.embedding_geometry(prepared, &anchors);
+        let fine = self.net.refine(features, geometry.as_ref())?;
         Ok(self.net.fine_descriptors(&fine)?)
     }
 
@@ -599,20 +607,10 @@ impl Registrar {
             })
             .collect();
         let anchors = self.embedding_anchors(prepared, matches);
-        let geometry = AnchorGeometry {
-            points: &prepared.half_points,
-            point_valid: Some(&prepared.half_valid),
-            anchors: &anchors,
-            anchor_valid: None,
-        };
-        let geometry = self
-            .net
-            .attention()
-            .uses_distance_embedding()
-            .then_some(&geometry);
+        let geometry = self.embedding_geometry(prepared, &anchors);
         let rows = self.net.refine_at(
             features,
-            geometry,
+            geometry.as_ref(),
             &[windows.centre_index.clone(), distinct],
         )?;
         let centres = self.net.fine_row_descriptors(&rows[0])?;
