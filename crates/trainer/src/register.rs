@@ -36,7 +36,6 @@ use std::time::Instant;
 
 use anchorreg_geometry::Se3;
 use anchorreg_geometry::kabsch::kabsch;
-use anchorreg_geometry::sync::{PairwisePose, SyncOptions, synchronize};
 use anchorreg_matching::refine::{RefineProblem, soft_argmax};
 use anchorreg_matching::similarity::similarity_scores;
 use anchorreg_matching::sinkhorn::{SinkhornOptions, SinkhornProblem, sinkhorn_into};
@@ -49,6 +48,7 @@ use tch::{Kind, Tensor};
 
 use crate::TrainerError;
 use crate::bridge::Tape;
+use crate::export::trajectory::register_frames;
 use crate::pipeline::anchors::Anchors;
 use crate::pipeline::clip::{PointGrid, PreparedClip};
 use crate::pipeline::inner::{PixelSettings, match_pair, to_se3, update_pose};
@@ -868,31 +868,11 @@ impl Registrar {
 
     /// Registers a sequence: every pair `(k, k + 1)` (and `(k, k + 2)` where present)
     /// pairwise, then transformation synchronization weighted by the pose confidences.
-    /// Returns camera-to-world poses with frame 0 at the identity.
+    /// Returns camera-to-world poses with frame 0 at the identity; needs two frames or more.
+    /// The same as [`register_frames`] over frames already in memory.
     pub fn register_sequence(&self, frames: &[RgbdFrame]) -> Result<Vec<Se3>, TrainerError> {
-        let mut edges = Vec::new();
-        for i in 0..frames.len() {
-            for j in (i + 1)..(i + 3).min(frames.len()) {
-                let r = self.register(&frames[i], &frames[j])?;
-                let confidence = if j == i + 1 {
-                    r.confidence.max(1e-3)
-                } else {
-                    r.confidence
-                };
-                edges.push(PairwisePose {
-                    i,
-                    j,
-                    t_ij: r.t_ij.to_se3()?,
-                    confidence,
-                });
-            }
-        }
-        synchronize(frames.len(), &edges, &SyncOptions::default())
-            .map(|s| s.poses)
-            .map_err(|e| TrainerError::Kernel {
-                op: "synchronization".into(),
-                reason: e.to_string(),
-            })
+        register_frames(self, frames.len(), |k| Ok(frames[k].clone()), |_| {})
+            .map(|result| result.poses)
     }
 }
 

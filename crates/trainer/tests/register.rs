@@ -110,3 +110,32 @@ fn the_test_time_inner_iterations_change_the_pose_and_keep_it_finite() {
     assert_eq!(refined.correspondences, paper.correspondences);
     assert_eq!(refined.confidence, paper.confidence);
 }
+
+#[test]
+fn a_sequence_in_memory_gives_the_poses_of_the_frame_by_frame_registration() {
+    use anchorreg_trainer::export::trajectory::register_frames;
+    let settings = RenderSettings::square(64).unwrap();
+    let scene =
+        SyntheticSequence::generate(6, 8, &settings, &SequenceConfig::for_image(64, 64), None)
+            .unwrap();
+    let frames: Vec<RgbdFrame> = [0, 3, 6].iter().map(|&k| scene.frame(k).unwrap()).collect();
+    let registrar = registrar();
+    let poses = registrar.register_sequence(&frames).unwrap();
+    let mut pairs = Vec::new();
+    let streamed = register_frames(
+        &registrar,
+        frames.len(),
+        |k| Ok(frames[k].clone()),
+        |edge| pairs.push((edge.i, edge.j)),
+    )
+    .unwrap();
+    assert_eq!(pairs, [(0, 1), (0, 2), (1, 2)]);
+    assert_eq!(poses, streamed.poses);
+    // Frame 0 carries the gauge: the identity up to rounding.
+    assert!(poses[0].translation.norm() < 1e-9);
+    assert!(poses[0].rotation.log().norm() < 1e-9);
+    assert!(matches!(
+        registrar.register_sequence(&frames[..1]),
+        Err(TrainerError::Data { .. })
+    ));
+}
