@@ -14,13 +14,13 @@ use std::time::Instant;
 
 use anchorreg_geometry::Se3;
 use anchorreg_geometry::metrics::{
-    Accuracy, CorrespondenceSummary, ErrorSummary, PoseError, PoseSummary,
-    aligned_chamfer_distance, correspondence_errors, pose_error, summarize, summarize_pose_errors,
+    CorrespondenceSummary, PoseError, PoseSummary, aligned_chamfer_distance, correspondence_errors,
+    pose_error, summarize, summarize_pose_errors,
 };
 use anchorreg_network::FeatureNetwork;
 use anchorreg_rgbd::{Clip, RgbdFrame};
 use nalgebra::Point3;
-use serde::{Deserialize, Deserializer, Serialize};
+use serde::{Deserialize, Serialize};
 
 use crate::TrainerError;
 use crate::baselines::{forward, method_name};
@@ -49,7 +49,6 @@ pub struct PairRecord {
     /// and the target cloud (both from depth, every 4th pixel).
     pub chamfer_m: Option<f64>,
     /// Correspondence errors of the most confident correspondences.
-    #[serde(deserialize_with = "wire::correspondences")]
     pub correspondences: Option<CorrespondenceSummary>,
     /// The method's pose confidence.
     pub confidence: f64,
@@ -77,7 +76,6 @@ pub struct EvalSummary {
     /// Pairs evaluated.
     pub pairs: usize,
     /// Rotation and translation tables.
-    #[serde(deserialize_with = "wire::pose")]
     pub pose: PoseSummary,
     /// Mean chamfer distance (metres) over pairs where it was computed.
     pub chamfer_m: Option<f64>,
@@ -90,79 +88,6 @@ pub struct EvalSummary {
     /// Pairs on which the method produced no pose (counted as the identity).
     #[serde(default)]
     pub failures: usize,
-}
-
-/// Deserialization of the geometry crate's metric types (which serialize only) through
-/// plain mirrors with the same field names.
-mod wire {
-    use super::*;
-
-    #[derive(Deserialize)]
-    struct AccuracyWire {
-        threshold: f64,
-        percent: f64,
-    }
-
-    #[derive(Deserialize)]
-    struct ErrorSummaryWire {
-        count: usize,
-        mean: f64,
-        median: f64,
-        accuracy: Vec<AccuracyWire>,
-    }
-
-    impl From<ErrorSummaryWire> for ErrorSummary {
-        fn from(w: ErrorSummaryWire) -> Self {
-            ErrorSummary {
-                count: w.count,
-                mean: w.mean,
-                median: w.median,
-                accuracy: w
-                    .accuracy
-                    .into_iter()
-                    .map(|a| Accuracy {
-                        threshold: a.threshold,
-                        percent: a.percent,
-                    })
-                    .collect(),
-            }
-        }
-    }
-
-    #[derive(Deserialize)]
-    struct PoseSummaryWire {
-        rotation_deg: ErrorSummaryWire,
-        translation_cm: ErrorSummaryWire,
-    }
-
-    #[derive(Deserialize)]
-    struct CorrespondenceSummaryWire {
-        evaluated: usize,
-        error_3d_cm: ErrorSummaryWire,
-        error_2d_px: Option<ErrorSummaryWire>,
-        behind_camera: usize,
-    }
-
-    pub(super) fn pose<'de, D: Deserializer<'de>>(d: D) -> Result<PoseSummary, D::Error> {
-        let w = PoseSummaryWire::deserialize(d)?;
-        Ok(PoseSummary {
-            rotation_deg: w.rotation_deg.into(),
-            translation_cm: w.translation_cm.into(),
-        })
-    }
-
-    pub(super) fn correspondences<'de, D: Deserializer<'de>>(
-        d: D,
-    ) -> Result<Option<CorrespondenceSummary>, D::Error> {
-        Ok(
-            Option::<CorrespondenceSummaryWire>::deserialize(d)?.map(|w| CorrespondenceSummary {
-                evaluated: w.evaluated,
-                error_3d_cm: w.error_3d_cm.into(),
-                error_2d_px: w.error_2d_px.map(Into::into),
-                behind_camera: w.behind_camera,
-            }),
-        )
-    }
 }
 
 /// Points of a frame (every valid pixel, subsampled by `stride`) in its camera.

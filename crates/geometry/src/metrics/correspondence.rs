@@ -14,7 +14,7 @@
 //! the protocol); all of them when there are fewer.
 
 use nalgebra::Point3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::summary::{ErrorSummary, summarize_with_failures};
 use crate::{GeometryError, PinholeCamera, Se3};
@@ -29,7 +29,7 @@ pub const CORRESPONDENCE_3D_THRESHOLDS_CM: [f64; 3] = [1.0, 5.0, 10.0];
 pub const CORRESPONDENCE_2D_THRESHOLDS_PX: [f64; 3] = [1.0, 2.0, 5.0];
 
 /// Errors of the evaluated correspondences of one frame pair.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CorrespondenceSummary {
     /// How many correspondences were evaluated (`min(K, n)`).
     pub evaluated: usize,

@@ -1,6 +1,6 @@
 //! Mean, median and threshold accuracies of a list of errors.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::pose::PoseError;
 use crate::GeometryError;
@@ -12,7 +12,7 @@ pub const ROTATION_THRESHOLDS_DEG: [f64; 3] = [5.0, 10.0, 45.0];
 pub const TRANSLATION_THRESHOLDS_CM: [f64; 3] = [5.0, 10.0, 25.0];
 
 /// The share of errors at or below one threshold.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Accuracy {
     /// The threshold, in the errors' unit.
     pub threshold: f64,
@@ -21,7 +21,7 @@ pub struct Accuracy {
 }
 
 /// Summary statistics of a list of errors.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ErrorSummary {
     /// How many errors the mean and median are taken over.
     pub count: usize,
@@ -34,7 +34,7 @@ pub struct ErrorSummary {
 }
 
 /// Rotation and translation summaries of a set of pose estimates.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PoseSummary {
     /// Rotation errors in degrees, accuracies at [`ROTATION_THRESHOLDS_DEG`].
     pub rotation_deg: ErrorSummary,
