@@ -10,7 +10,7 @@ use std::hint::black_box;
 
 use anchorreg_matching::sinkhorn::{
     BackwardOptions, PlanGradient, SinkhornOptions, SinkhornProblem, sinkhorn, sinkhorn_backward,
-    sinkhorn_log,
+    sinkhorn_into, sinkhorn_log,
 };
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use rand::seq::SliceRandom;
@@ -52,6 +52,20 @@ fn forward(c: &mut Criterion) {
         group.bench_with_input(BenchmarkId::new("f32_100_iterations", n), &n, |b, _| {
             b.iter(|| black_box(sinkhorn(&p32, &fixed).unwrap()))
         });
+        // The registrar's coarse matching: 3 iterations in f32 into a reused plan buffer,
+        // where the log-domain set-up dominates.
+        let three = SinkhornOptions::to_tolerance(1e-5, 3);
+        let mut buffer = Vec::new();
+        group.bench_with_input(
+            BenchmarkId::new("f32_3_iterations_reused", n),
+            &n,
+            |b, _| {
+                b.iter(|| {
+                    let out = sinkhorn_into(&p32, &three, std::mem::take(&mut buffer)).unwrap();
+                    buffer = black_box(out.plan);
+                })
+            },
+        );
         if n <= 256 {
             group.bench_with_input(BenchmarkId::new("f64_log_reference_100", n), &n, |b, _| {
                 b.iter(|| black_box(sinkhorn_log(&p64, &fixed).unwrap()))

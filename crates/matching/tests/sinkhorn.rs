@@ -196,6 +196,39 @@ mod agreement {
     use super::*;
 
     #[test]
+    fn kernel_rebuilt_by_rescaling_or_by_exponentials_matches_the_reference() {
+        // Score spans on both sides of the rescaling's limit (row kernels of at least TINY:
+        // spans below about 667 in f64 and 69 in f32).
+        let mut rng = ChaCha8Rng::seed_from_u64(24);
+        for scale in [300.0, 340.0, 400.0] {
+            let s = random_scores(&mut rng, 40, 30, scale);
+            let problem = SinkhornProblem::new(&s, 40, 30, 0.0);
+            let opts = SinkhornOptions::fixed(15);
+            let fast = sinkhorn(&problem, &opts).unwrap();
+            let reference = sinkhorn_log(&problem, &opts).unwrap();
+            let d = max_abs_diff(&fast.plan, &reference.plan);
+            assert!(d < 1e-9, "f64 scale {scale}: {d}");
+        }
+        for scale in [20.0f32, 34.0, 40.0] {
+            let s: Vec<f32> = random_scores(&mut rng, 40, 30, f64::from(scale))
+                .iter()
+                .map(|x| *x as f32)
+                .collect();
+            let problem = SinkhornProblem::new(&s, 40, 30, 0.0);
+            let opts = SinkhornOptions::fixed(15);
+            let fast = sinkhorn(&problem, &opts).unwrap();
+            let reference = sinkhorn_log(&problem, &opts).unwrap();
+            let d = fast
+                .plan
+                .iter()
+                .zip(&reference.plan)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
+            assert!(d < 1e-4, "f32 scale {scale}: {d}");
+        }
+    }
+
+    #[test]
     fn a_reused_plan_buffer_gives_the_same_plan_whatever_it_held() {
         let mut rng = ChaCha8Rng::seed_from_u64(23);
         // Too short, too long and poisoned buffers; a large problem runs chunked in parallel.

@@ -19,6 +19,10 @@
 //! `F += log u`, `G += log v`, update `F` by a row `logsumexp`, then rebuild
 //! `K_ij = exp(S_aug_ij + F_i - c_j)` with `c_j = max_i (S_aug_ij + F_i)`, so that every
 //! column of `K` has maximum exactly 1, and set `G = -c`, `u = 1`, `v = b / (K^T 1)`.
+//! The row `logsumexp` leaves `K'_ij = exp(S_aug_ij + G_j - max_j)` in the kernel's rows;
+//! where every `K'_ij` is a normal number of at least `TINY`, the rebuild is the product
+//! `K'_ij (a_i / sum_j K'_ij) exp(-G_j - c_j)`, the same kernel up to rounding without a
+//! second exponential per entry; otherwise each entry's exponential is taken again.
 //! The first iteration is a log step, so the kernel never overflows; a log step also
 //! replaces any exp-domain iteration in which a scaling leaves `[1/ABSORB, ABSORB]` or a
 //! row or column sum of the kernel underflows. Scores of any magnitude are therefore
@@ -29,7 +33,7 @@
 
 use rayon::prelude::*;
 
-use super::scalar::{SinkhornScalar, add_assign, axpy, dispatch, dot, max_of, sum_of};
+use super::scalar::{SinkhornScalar, add_assign, axpy, dispatch, dot, max_of, min_of, sum_of};
 use super::{
     Checked, SinkhornOptions, SinkhornOutput, SinkhornProblem, check, check_output,
     marginal_violation,
@@ -116,6 +120,8 @@ type IterChunk<'x, T> = (
         (&'x mut [T], &'x mut [Stat]),
     ),
 );
+/// A chunk of the log step's row pass: kernel rows, `F`, per-row scale and minimum.
+type RowChunk<'x, T> = (usize, ((&'x mut [T], &'x mut [T]), &'x mut [(T, T)]));
 /// A chunk of the final pass: kernel rows, row sums, column accumulator.
 type FinishChunk<'x, T> = (usize, ((&'x mut [T], &'x mut [T]), &'x mut [T]));
 
@@ -212,13 +218,21 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             *gj += vj.ln();
         }
         let dustbin_row = vec![self.alpha; n];
-        let (scores, alpha, log_a) = (self.scores, self.alpha, &self.ck.log_a);
+        let (scores, alpha, log_a, a) = (self.scores, self.alpha, &self.ck.log_a, &self.ck.a);
         let big_g = &self.big_g;
+        // Per row: `a_i / sum_j K'_ij` and `min_j K'_ij` of the row pass's kernel `K'`.
+        let mut row_scale = vec![(T::ZERO, T::ZERO); self.r];
 
-        // F_i = log a_i - logsumexp_j (S_ij + G_j), with row i of K as scratch.
-        let row_pass = |(ch, (kc, fc)): (usize, (&mut [T], &mut [T]))| {
+        // F_i = log a_i - logsumexp_j (S_ij + G_j), with row i of K as scratch: it keeps
+        // K'_ij = exp(S_ij + G_j - max_j (S_ij + G_j)).
+        let row_pass = |(ch, ((kc, fc), rc)): RowChunk<'_, T>| {
             dispatch(|| {
-                for (di, (krow, fi)) in kc.chunks_mut(c).zip(fc.iter_mut()).enumerate() {
+                for (di, ((krow, fi), ri)) in kc
+                    .chunks_mut(c)
+                    .zip(fc.iter_mut())
+                    .zip(rc.iter_mut())
+                    .enumerate()
+                {
                     let i = ch * rpc + di;
                     let s = score_row(scores, &dustbin_row, m, n, i);
                     for ((kj, sj), gj) in krow.iter_mut().zip(s).zip(big_g) {
@@ -230,7 +244,9 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
                         *kj = *kj - mx;
                     }
                     T::exp_in_place(krow);
-                    *fi = log_a[i] - mx - sum_of(krow).ln();
+                    let sum = sum_of(krow);
+                    *fi = log_a[i] - mx - sum.ln();
+                    *ri = (a[i] / sum, min_of(krow));
                 }
             })
         };
@@ -238,12 +254,14 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             self.k
                 .par_chunks_mut(rpc * c)
                 .zip(self.big_f.par_chunks_mut(rpc))
+                .zip(row_scale.par_chunks_mut(rpc))
                 .enumerate()
                 .for_each(row_pass);
         } else {
             self.k
                 .chunks_mut(rpc * c)
                 .zip(self.big_f.chunks_mut(rpc))
+                .zip(row_scale.chunks_mut(rpc))
                 .enumerate()
                 .for_each(row_pass);
         }
@@ -281,8 +299,47 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             }
         }
 
-        // K_ij = exp(S_ij + F_i - c_j) and its column sums.
+        // K_ij = exp(S_ij + F_i - c_j) and its column sums. Where every K'_ij is a normal
+        // number of at least TINY, K_ij = K'_ij (a_i / sum_j K'_ij) exp(-G_j - c_j) rescales
+        // the row pass's kernel with one product per entry instead of an exponential (the
+        // factors stay finite: K_ij <= 1 and K'_ij >= TINY bound exp(-G_j - c_j) by
+        // (n + 1) / TINY).
         let cm = &col_max;
+        if row_scale.iter().all(|&(_, lowest)| lowest >= T::TINY) {
+            let col_scale: Vec<T> = big_g
+                .iter()
+                .zip(cm)
+                .map(|(gj, cj)| (-(*gj + *cj)).exp())
+                .collect();
+            let rows = &row_scale;
+            let scale_pass = |(ch, (kc, pc)): (usize, (&mut [T], &mut [T]))| {
+                dispatch(|| {
+                    pc.fill(T::ZERO);
+                    for (di, krow) in kc.chunks_mut(c).enumerate() {
+                        let ai = rows[ch * rpc + di].0;
+                        for (kj, sj) in krow.iter_mut().zip(&col_scale) {
+                            *kj = *kj * ai * *sj;
+                        }
+                        add_assign(krow, pc);
+                    }
+                })
+            };
+            if self.parallel {
+                self.k
+                    .par_chunks_mut(rpc * c)
+                    .zip(self.partials.par_chunks_mut(c))
+                    .enumerate()
+                    .for_each(scale_pass);
+            } else {
+                self.k
+                    .chunks_mut(rpc * c)
+                    .zip(self.partials.chunks_mut(c))
+                    .enumerate()
+                    .for_each(scale_pass);
+            }
+            self.finish_log_step(&col_max);
+            return;
+        }
         let exp_pass = |(ch, (kc, pc)): (usize, (&mut [T], &mut [T]))| {
             dispatch(|| {
                 pc.fill(T::ZERO);
@@ -312,8 +369,13 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
                 .enumerate()
                 .for_each(exp_pass);
         }
+        self.finish_log_step(&col_max);
+    }
+
+    /// The end of [`Self::log_step`]: column sums of the new kernel, `G = -c`, the scalings.
+    fn finish_log_step(&mut self, col_max: &[T]) {
         self.reduce_partials();
-        for j in 0..c {
+        for j in 0..self.c {
             self.big_g[j] = -col_max[j];
             self.v[j] = self.ck.b[j] / self.w[j];
         }

@@ -279,6 +279,24 @@ pub(crate) fn max_of<T: SinkhornScalar>(xs: &[T]) -> T {
     m
 }
 
+/// Smallest element (`+inf` for an empty slice; NaN entries are skipped).
+#[inline(always)]
+pub(crate) fn min_of<T: SinkhornScalar>(xs: &[T]) -> T {
+    let inf = -T::NEG_INFINITY;
+    let (xc, xr) = xs.as_chunks::<LANES>();
+    let mut acc = [inf; LANES];
+    for c in xc {
+        for l in 0..LANES {
+            acc[l] = if c[l] < acc[l] { c[l] } else { acc[l] };
+        }
+    }
+    let mut m = inf;
+    for x in xr.iter().chain(acc.iter()) {
+        m = if *x < m { *x } else { m };
+    }
+    m
+}
+
 /// Sum with `LANES` independent accumulators.
 #[inline(always)]
 pub(crate) fn sum_of<T: SinkhornScalar>(xs: &[T]) -> T {
