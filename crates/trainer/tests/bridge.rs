@@ -4,7 +4,25 @@ use anchorreg_matching::sinkhorn::SinkhornOptions;
 use anchorreg_trainer::kernels::{KabschOp, RetractOp, SinkhornOp};
 use anchorreg_trainer::{BridgedOp, HostTensor, Tape, TrainerError};
 use approx::assert_relative_eq;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
+
+/// Standard-normal `f64` values of `shape` from a seeded generator of this test's own.
+/// libtorch's global generator is shared by the tests of this binary, which run on several
+/// threads: a seed set with `tch::manual_seed` may be consumed by another test in between.
+fn seeded_normal(seed: u64, shape: &[i64]) -> Tensor {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let count: i64 = shape.iter().product();
+    let values: Vec<f64> = (0..count)
+        .map(|_| {
+            // Box-Muller.
+            let (u, v): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random());
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        })
+        .collect();
+    Tensor::from_slice(&values).view(shape)
+}
 
 /// Row-wise softmax over the last axis of a 2-D tensor, written by hand.
 #[derive(Default)]
@@ -100,9 +118,8 @@ fn values(t: &Tensor) -> Vec<f64> {
 }
 
 fn params() -> (Tensor, Tensor) {
-    tch::manual_seed(7);
-    let w = Tensor::randn([3, 4], (Kind::Double, tch::Device::Cpu)).set_requires_grad(true);
-    let b = Tensor::randn([3, 4], (Kind::Double, tch::Device::Cpu)).set_requires_grad(true);
+    let w = seeded_normal(7, &[3, 4]).set_requires_grad(true);
+    let b = seeded_normal(8, &[3, 4]).set_requires_grad(true);
     (w, b)
 }
 
@@ -248,14 +265,11 @@ mod kabsch {
 
     #[test]
     fn kabsch_then_retraction_matches_autograd_through_tch_references() {
-        tch::manual_seed(11);
-        let opts = (Kind::Double, tch::Device::Cpu);
         let make = || {
-            tch::manual_seed(12);
-            let src = Tensor::randn([30, 3], opts).set_requires_grad(true);
-            let noise = Tensor::randn([30, 3], opts) * 0.05;
-            let w_logits = Tensor::randn([30], opts).set_requires_grad(true);
-            let xi = (Tensor::randn([6], opts) * 0.3).set_requires_grad(true);
+            let src = seeded_normal(12, &[30, 3]).set_requires_grad(true);
+            let noise = seeded_normal(13, &[30, 3]) * 0.05;
+            let w_logits = seeded_normal(14, &[30]).set_requires_grad(true);
+            let xi = (seeded_normal(15, &[6]) * 0.3).set_requires_grad(true);
             (src, noise, w_logits, xi)
         };
         let truth_r = exp_reference(&Tensor::from_slice(&[0.2f64, -0.1, 0.3, 0.4, -0.2, 0.5]))
@@ -265,7 +279,7 @@ mod kabsch {
         let target_of = |src: &Tensor, noise: &Tensor| {
             src.detach().matmul(&truth_r.transpose(0, 1)) + truth_t.unsqueeze(0) + noise
         };
-        let probe = Tensor::randn([3, 4], opts);
+        let probe = seeded_normal(11, &[3, 4]);
         let loss_of = |r: &Tensor, t: &Tensor, src: &Tensor| {
             (r.matmul(&src.narrow(0, 0, 3).transpose(0, 1)) + t.unsqueeze(1))
                 .matmul(&probe)
@@ -347,16 +361,14 @@ fn sinkhorn_reference(scores: &Tensor, alpha: &Tensor, iterations: usize) -> Ten
 /// bridged, against autograd through tch references of every kernel.
 #[test]
 fn sinkhorn_kabsch_retraction_sinkhorn_chain_matches_autograd() {
-    let opts = (Kind::Double, tch::Device::Cpu);
     let iterations = 300;
     let make = || {
-        tch::manual_seed(21);
-        let features = Tensor::randn([8, 4], opts).set_requires_grad(true);
+        let features = seeded_normal(21, &[8, 4]).set_requires_grad(true);
         let alpha = Tensor::from_slice(&[0.5f64])
             .view([])
             .set_requires_grad(true);
-        let xi = (Tensor::randn([6], opts) * 0.2).set_requires_grad(true);
-        let points = Tensor::randn([8, 3], opts);
+        let xi = (seeded_normal(22, &[6]) * 0.2).set_requires_grad(true);
+        let points = seeded_normal(23, &[8, 3]);
         let moved = points.shallow_clone() * 0.9 + 0.1;
         (features, alpha, xi, points, moved)
     };

@@ -15,6 +15,17 @@ use anchorreg_trainer::train::{ClipSource, TrainRunOptions, Trainer, run};
 use anchorreg_trainer::{Tape, TrainConfig, TrainerError};
 use tch::{Device, Tensor};
 
+/// libtorch's random generator is global and the tests of this file run on several threads:
+/// every test holds this lock, so a seeded step (or network) draws only its own numbers and
+/// a resumed run can be compared with an uninterrupted one bit for bit.
+static GENERATOR: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn lock_generator() -> std::sync::MutexGuard<'static, ()> {
+    GENERATOR
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 fn tiny_config() -> TrainConfig {
     let mut config = common::tiny_config();
     config.pipeline.anchor_warmup_steps = 0;
@@ -83,6 +94,7 @@ mod steps {
 
     #[test]
     fn a_few_steps_on_a_fixed_clip_reduce_the_loss() {
+        let _generator = lock_generator();
         let mut config = tiny_config();
         config.pipeline.cycle_probes = 0;
         config.optim.learning_rate = 1e-3;
@@ -101,6 +113,7 @@ mod steps {
 
     #[test]
     fn gradients_are_clipped_to_the_configured_norm() {
+        let _generator = lock_generator();
         let mut config = tiny_config();
         config.optim.grad_clip = 1e-6;
         let clip = fixed_clip(&config);
@@ -115,6 +128,7 @@ mod resume {
 
     #[test]
     fn a_resumed_run_takes_the_same_next_step_as_an_uninterrupted_one() {
+        let _generator = lock_generator();
         let dir = scratch("resume");
         let config = tiny_config();
         let mut source = ClipSource::from_config(&config).unwrap();
@@ -145,6 +159,7 @@ mod resume {
 
     #[test]
     fn the_clip_order_depends_on_the_seed_and_the_step_only() {
+        let _generator = lock_generator();
         let config = tiny_config();
         let mut a = ClipSource::from_config(&config).unwrap();
         let mut b = ClipSource::from_config(&config).unwrap();
@@ -163,6 +178,7 @@ mod resume {
 
     #[test]
     fn a_checkpoint_of_another_configuration_is_refused_naming_the_field() {
+        let _generator = lock_generator();
         let dir = scratch("mismatch");
         let config = tiny_config();
         let trainer = Trainer::new(&config, Device::Cpu).unwrap();
@@ -194,6 +210,7 @@ mod non_finite {
 
     #[test]
     fn a_step_with_a_nan_gradient_is_skipped_and_changes_nothing() {
+        let _generator = lock_generator();
         let dir = scratch("nan");
         let config = tiny_config();
         let clip = fixed_clip(&config);
@@ -223,6 +240,7 @@ mod non_finite {
 
     #[test]
     fn a_non_finite_parameter_is_never_written_into_a_checkpoint() {
+        let _generator = lock_generator();
         let dir = scratch("nan-checkpoint");
         let config = tiny_config();
         let trainer = Trainer::new(&config, Device::Cpu).unwrap();
@@ -247,6 +265,7 @@ mod runs {
 
     #[test]
     fn a_stop_file_ends_the_run_with_a_checkpoint_and_is_removed() {
+        let _generator = lock_generator();
         let dir = scratch("stop");
         let config = tiny_config();
         std::fs::write(dir.join("STOP"), "").unwrap();
@@ -274,6 +293,7 @@ mod runs {
 
     #[test]
     fn the_binary_trains_two_steps_and_resumes() {
+        let _generator = lock_generator();
         let dir = scratch("binary");
         let config_path = dir.join("tiny.toml");
         std::fs::write(&config_path, tiny_config().to_toml()).unwrap();
@@ -324,6 +344,7 @@ mod runs {
 
     #[test]
     fn a_missing_config_file_is_a_clear_error() {
+        let _generator = lock_generator();
         let output = train(&["--config", "/nonexistent/anchorreg.toml", "--out", "/tmp/x"]);
         assert!(!output.status.success());
         let stderr = String::from_utf8_lossy(&output.stderr);
