@@ -196,8 +196,6 @@ struct WindowSelection {
     /// Per refined match: centre pixel `(u, v)` and flat index on frame `i`'s 1/2 grid, and
     /// its coarse plan mass.
     kept: Vec<(usize, usize, usize, f64)>,
-    /// Flat centre pixels on frame `i`'s 1/2 grid, one per kept match.
-    centre_index: Vec<i64>,
     /// Flat window pixels on frame `j`'s 1/2 grid, `w^2` per kept match (clamped to the map).
     window_index: Vec<i64>,
     /// `(u, v)` of every window pixel.
@@ -611,7 +609,7 @@ impl Registrar {
         let rows = self.net.refine_at(
             features,
             geometry.as_ref(),
-            &[windows.centre_index.clone(), distinct],
+            &[windows.kept.iter().map(|k| k.2 as i64).collect(), distinct],
         )?;
         let centres = self.net.fine_row_descriptors(&rows[0])?;
         let targets = self.net.fine_row_descriptors(&rows[1])?;
@@ -634,7 +632,6 @@ impl Registrar {
         let w2 = cfg.window * cfg.window;
         let mut selection = WindowSelection {
             kept: Vec::with_capacity(matches.len()),
-            centre_index: Vec::with_capacity(matches.len()),
             window_index: Vec::with_capacity(matches.len() * w2),
             coords: Vec::with_capacity(matches.len() * w2),
             valid: Vec::with_capacity(matches.len() * w2),
@@ -669,7 +666,6 @@ impl Registrar {
                 continue;
             }
             selection.kept.push((ur, vr, centre, mass));
-            selection.centre_index.push(centre as i64);
         }
         selection
     }

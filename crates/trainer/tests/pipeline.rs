@@ -10,17 +10,12 @@ use anchorreg_trainer::{Tape, TrainConfig};
 use common::rendered_clip;
 use tch::{Device, Kind, Tensor};
 
+/// The shared tiny configuration with frames 10 apart and no anchor warm-up, so that every
+/// step runs the whole pipeline.
 fn tiny_config() -> TrainConfig {
-    let mut config = TrainConfig::cpu();
-    config.data.image_size = 64;
-    config.data.views = 3;
+    let mut config = common::tiny_config();
     config.data.frame_gap = 10;
     config.pipeline.anchor_warmup_steps = 0;
-    config.pipeline.inner_iterations = 2;
-    config.pipeline.coarse_sinkhorn_iterations = 20;
-    config.pipeline.fine_sinkhorn_iterations = 10;
-    config.pipeline.max_anchors = 12;
-    config.pipeline.universe_size = 32;
     config
 }
 

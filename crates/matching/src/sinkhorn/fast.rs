@@ -305,53 +305,36 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
         // factors stay finite: K_ij <= 1 and K'_ij >= TINY bound exp(-G_j - c_j) by
         // (n + 1) / TINY).
         let cm = &col_max;
-        if row_scale.iter().all(|&(_, lowest)| lowest >= T::TINY) {
-            let col_scale: Vec<T> = big_g
+        let rescale = row_scale.iter().all(|&(_, lowest)| lowest >= T::TINY);
+        let col_scale: Vec<T> = if rescale {
+            big_g
                 .iter()
                 .zip(cm)
                 .map(|(gj, cj)| (-(*gj + *cj)).exp())
-                .collect();
-            let rows = &row_scale;
-            let scale_pass = |(ch, (kc, pc)): (usize, (&mut [T], &mut [T]))| {
-                dispatch(|| {
-                    pc.fill(T::ZERO);
-                    for (di, krow) in kc.chunks_mut(c).enumerate() {
-                        let ai = rows[ch * rpc + di].0;
-                        for (kj, sj) in krow.iter_mut().zip(&col_scale) {
-                            *kj = *kj * ai * *sj;
-                        }
-                        add_assign(krow, pc);
-                    }
-                })
-            };
-            if self.parallel {
-                self.k
-                    .par_chunks_mut(rpc * c)
-                    .zip(self.partials.par_chunks_mut(c))
-                    .enumerate()
-                    .for_each(scale_pass);
-            } else {
-                self.k
-                    .chunks_mut(rpc * c)
-                    .zip(self.partials.chunks_mut(c))
-                    .enumerate()
-                    .for_each(scale_pass);
-            }
-            self.finish_log_step(&col_max);
-            return;
-        }
-        let exp_pass = |(ch, (kc, pc)): (usize, (&mut [T], &mut [T]))| {
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let rows = &row_scale;
+        let rebuild_pass = |(ch, (kc, pc)): (usize, (&mut [T], &mut [T]))| {
             dispatch(|| {
                 pc.fill(T::ZERO);
                 for (di, krow) in kc.chunks_mut(c).enumerate() {
                     let i = ch * rpc + di;
-                    let s = score_row(scores, &dustbin_row, m, n, i);
-                    let fi = big_f[i];
-                    for ((kj, sj), cj) in krow.iter_mut().zip(s).zip(cm) {
-                        *kj = *sj + fi - *cj;
+                    if rescale {
+                        let ai = rows[i].0;
+                        for (kj, sj) in krow.iter_mut().zip(&col_scale) {
+                            *kj = *kj * ai * *sj;
+                        }
+                    } else {
+                        let s = score_row(scores, &dustbin_row, m, n, i);
+                        let fi = big_f[i];
+                        for ((kj, sj), cj) in krow.iter_mut().zip(s).zip(cm) {
+                            *kj = *sj + fi - *cj;
+                        }
+                        krow[n] = alpha + fi - cm[n];
+                        T::exp_in_place(krow);
                     }
-                    krow[n] = alpha + fi - cm[n];
-                    T::exp_in_place(krow);
                     add_assign(krow, pc);
                 }
             })
@@ -361,21 +344,16 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
                 .par_chunks_mut(rpc * c)
                 .zip(self.partials.par_chunks_mut(c))
                 .enumerate()
-                .for_each(exp_pass);
+                .for_each(rebuild_pass);
         } else {
             self.k
                 .chunks_mut(rpc * c)
                 .zip(self.partials.chunks_mut(c))
                 .enumerate()
-                .for_each(exp_pass);
+                .for_each(rebuild_pass);
         }
-        self.finish_log_step(&col_max);
-    }
-
-    /// The end of [`Self::log_step`]: column sums of the new kernel, `G = -c`, the scalings.
-    fn finish_log_step(&mut self, col_max: &[T]) {
         self.reduce_partials();
-        for j in 0..self.c {
+        for j in 0..c {
             self.big_g[j] = -col_max[j];
             self.v[j] = self.ck.b[j] / self.w[j];
         }
