@@ -26,6 +26,8 @@ pub mod quaternion;
 pub mod rot6d;
 pub mod sampson;
 pub mod se3;
+#[cfg(feature = "serde")]
+mod serde_se3;
 pub mod so3;
 pub mod sync;
 

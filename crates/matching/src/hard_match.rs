@@ -171,9 +171,68 @@ pub fn from_row_argmax(
     Ok(finish(matches, top_k))
 }
 
+/// Mutual best matches of the inner `m x n` block of an augmented `(m + 1) x (n + 1)`
+/// row-major plan, with value at least `threshold`: `(row, col, value)` in row order.
+/// The dustbins take no part in the maxima (as in SuperGlue), so a diffuse plan still
+/// yields its strongest matches; ties go to the first index. The same matches as
+/// [`from_plan`] with `mutual` and without `slack` on the inner block, in one
+/// row-major pass over the `f32` plan (no inner copy, no strided column scan: at 256 x 256
+/// input the plan has 4097^2 entries), split into row blocks scanned in parallel whose
+/// column maxima are merged in row order.
+pub fn mutual_best_augmented(
+    plan: &[f32],
+    m: usize,
+    n: usize,
+    threshold: f64,
+) -> Vec<(usize, usize, f64)> {
+    use rayon::prelude::*;
+    type Best = (f32, usize);
+    const BLOCKS: usize = 8;
+    let c = n + 1;
+    let rows_per_block = m.div_ceil(BLOCKS).max(1);
+    let scan = |block: usize| -> (Vec<Best>, Vec<Best>) {
+        let rows = block * rows_per_block..((block + 1) * rows_per_block).min(m);
+        let mut col_best = vec![(f32::NEG_INFINITY, usize::MAX); n];
+        let mut row_best = Vec::with_capacity(rows.len());
+        for i in rows {
+            let mut best = (f32::NEG_INFINITY, usize::MAX);
+            for (j, (&v, cb)) in plan[i * c..i * c + n].iter().zip(&mut col_best).enumerate() {
+                if v > best.0 {
+                    best = (v, j);
+                }
+                if v > cb.0 {
+                    *cb = (v, i);
+                }
+            }
+            row_best.push(best);
+        }
+        (row_best, col_best)
+    };
+    let blocks = m.div_ceil(rows_per_block);
+    let scanned: Vec<(Vec<Best>, Vec<Best>)> = (0..blocks).into_par_iter().map(scan).collect();
+    // Earlier blocks hold smaller rows: a later block wins a column only with a larger value.
+    let mut col_best = vec![(f32::NEG_INFINITY, usize::MAX); n];
+    for (_, block_cols) in &scanned {
+        for (best, &candidate) in col_best.iter_mut().zip(block_cols) {
+            if candidate.0 > best.0 {
+                *best = candidate;
+            }
+        }
+    }
+    scanned
+        .into_iter()
+        .flat_map(|(rows, _)| rows)
+        .enumerate()
+        .filter(|&(i, (v, j))| j < n && f64::from(v) >= threshold && col_best[j].1 == i)
+        .map(|(i, (v, j))| (i, j, f64::from(v)))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     #[test]
     fn mutual_check_and_threshold() {
@@ -251,5 +310,41 @@ mod tests {
             ),
             Err(MatchingError::ShapeMismatch { .. })
         ));
+    }
+
+    #[test]
+    fn mutual_best_equals_the_matching_crates_mutual_hard_matches() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for (m, n) in [(1, 1), (3, 5), (17, 9), (40, 40), (0, 4), (4, 0)] {
+            // Augmented plan with a dustbin row and column that must not take part; a few
+            // duplicated values exercise the first-index tie rule.
+            let mut plan: Vec<f32> = (0..(m + 1) * (n + 1))
+                .map(|_| rng.random_range(0.0..1.0f32))
+                .collect();
+            plan[0] = plan[1.min(n)];
+            let inner: Vec<f64> = (0..m)
+                .flat_map(|i| (0..n).map(move |j| (i, j)))
+                .map(|(i, j)| f64::from(plan[i * (n + 1) + j]))
+                .collect();
+            for threshold in [0.0, 0.5] {
+                let options = HardMatchOptions {
+                    threshold,
+                    mutual: true,
+                    slack: false,
+                    top_k: None,
+                };
+                let mut expected: Vec<(usize, usize)> = from_plan(&inner, m, n, &options)
+                    .unwrap()
+                    .iter()
+                    .map(|h| (h.row, h.col))
+                    .collect();
+                expected.sort_unstable();
+                let got: Vec<(usize, usize)> = mutual_best_augmented(&plan, m, n, threshold)
+                    .iter()
+                    .map(|&(i, j, _)| (i, j))
+                    .collect();
+                assert_eq!(got, expected, "{m} x {n}, threshold {threshold}");
+            }
+        }
     }
 }

@@ -1,21 +1,19 @@
 //! Frames per second for reading one 640x480 SUN3D frame (PNG colour and 16-bit depth)
 //! and preparing it for the network (centre crop, resize to 128 or 256, ImageNet
 //! normalisation), and the same for a ScanNet-layout copy of that frame (1296x968 JPEG
-//! colour resampled onto the 640x480 depth grid). Reads
-//! `../shared/data/sun3d-office-fragment`.
+//! colour resampled onto the 640x480 depth grid). Reads the repository's sample
+//! `data/samples/sun3d-office-fragment`.
 
 use std::hint::black_box;
 use std::path::PathBuf;
 
 use anchorreg_rgbd::loaders::{scannet, threedmatch};
 use anchorreg_rgbd::preprocess::{PreprocessConfig, normalize_chw, preprocess};
+use anchorreg_rgbd::samples::{SUN3D_OFFICE_FRAGMENT, sample_dir};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
 fn sun3d() -> PathBuf {
-    PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/data/sun3d-office-fragment"
-    ))
+    sample_dir(SUN3D_OFFICE_FRAGMENT)
 }
 
 fn bench_load(c: &mut Criterion) {

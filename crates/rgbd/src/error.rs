@@ -49,6 +49,38 @@ pub enum RgbdError {
         /// The directory.
         path: PathBuf,
     },
+    /// A camera intrinsics file is malformed or holds unusable values (NaN, non-positive
+    /// focal length, skew, a principal point outside the image, a size that differs from
+    /// the images).
+    #[error("bad intrinsics in {path}: {reason}")]
+    Intrinsics {
+        /// The intrinsics file (empty for values given in code).
+        path: PathBuf,
+        /// What is wrong, naming the value.
+        reason: String,
+    },
+    /// A depth image has no valid pixel (every value is 0, 65535 or beyond the range).
+    #[error("depth image {path} has no valid pixel")]
+    EmptyDepth {
+        /// The depth file.
+        path: PathBuf,
+    },
+    /// A frame index outside the sequence.
+    #[error("frame {index} out of range: {dataset} has {len} frames (0..{len})")]
+    FrameOutOfRange {
+        /// The index asked for.
+        index: usize,
+        /// Number of frames.
+        len: usize,
+        /// The dataset directory.
+        dataset: PathBuf,
+    },
+    /// A directory holds no sequence of a known layout, itself or in its subdirectories.
+    #[error("no 3DMatch, ScanNet or TUM sequence found in {path} or its subdirectories")]
+    NoSequence {
+        /// The directory.
+        path: PathBuf,
+    },
     /// Geometry rejected a value (pose, intrinsics).
     #[error("{context}: {source}")]
     Geometry {

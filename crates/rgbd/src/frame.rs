@@ -21,6 +21,12 @@ pub struct RgbdFrame {
 }
 
 impl RgbdFrame {
+    /// Ground-truth `T_ij` from this frame (`i`) to `target` (`j`), mapping camera-`i`
+    /// points into camera `j`, where both frames have poses.
+    pub fn ground_truth_to(&self, target: &RgbdFrame) -> Option<Se3> {
+        Some(Se3::relative(self.pose.as_ref()?, target.pose.as_ref()?))
+    }
+
     /// Image width in pixels.
     pub fn width(&self) -> usize {
         self.camera.width as usize
@@ -57,9 +63,6 @@ pub struct FramePair {
 impl FramePair {
     /// Ground-truth `T_ij` where both frames have poses.
     pub fn ground_truth(&self) -> Option<Se3> {
-        Some(Se3::relative(
-            self.source.pose.as_ref()?,
-            self.target.pose.as_ref()?,
-        ))
+        self.source.ground_truth_to(&self.target)
     }
 }

@@ -1,6 +1,7 @@
 //! RGB-D data for anchorreg: frame and clip types, readers of the 3DMatch/SUN3D,
-//! ScanNet and TUM layouts, preprocessing for the network, clip and pair sampling,
-//! and a synthetic indoor-scene renderer that writes the 3DMatch layout.
+//! ScanNet and TUM layouts and of a user's own intrinsics and frame files, preprocessing
+//! for the network, clip and pair sampling, a synthetic indoor-scene renderer that writes
+//! the 3DMatch layout, and the paths of the real samples kept in the repository.
 //!
 //! Reading UR&R test pairs of a sequence and preparing them for the network:
 //!
@@ -8,11 +9,9 @@
 //! # fn main() -> Result<(), anchorreg_rgbd::RgbdError> {
 //! use anchorreg_rgbd::loaders::threedmatch;
 //! use anchorreg_rgbd::{PreprocessConfig, preprocess, urr_test_pairs};
-//! # let dir = std::path::Path::new(concat!(
-//! #     env!("CARGO_MANIFEST_DIR"),
-//! #     "/../../../shared/data/sun3d-office-fragment"
-//! # ));
-//! let seq = threedmatch::open(dir)?; // lists frames; no image is decoded yet
+//! use anchorreg_rgbd::samples::{SUN3D_OFFICE_FRAGMENT, sample_dir};
+//! let dir = sample_dir(SUN3D_OFFICE_FRAGMENT); // data/samples/ of the workspace
+//! let seq = threedmatch::open(&dir)?; // lists frames; no image is decoded yet
 //! let pairs = urr_test_pairs(seq.len(), 20)?; // frames[::20], consecutive ones paired
 //! assert_eq!(pairs, [(0, 20), (20, 40)]);
 //! let pair = seq.load_pair(pairs[0].0, pairs[0].1)?;
@@ -29,7 +28,9 @@ pub mod frame;
 pub mod loaders;
 pub mod preprocess;
 pub mod render;
+pub mod samples;
 pub mod sampling;
+pub mod user;
 pub mod writer;
 
 pub use error::RgbdError;

@@ -29,8 +29,10 @@ pub const INTRINSICS_FILE: &str = "camera-intrinsics.txt";
 /// Name of the manifest of a rendered set.
 pub const MANIFEST_FILE: &str = "manifest.json";
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same directory, then a
-/// rename over the target.
+/// Writes `bytes` to `path` atomically: a temporary file `.<file name>.<pid>.tmp` in the
+/// same directory (unique per target file and process, so writers of `a.json` and
+/// `a.txt` never share one), then a rename over the target. On failure the temporary is
+/// removed and the target is left as it was. The workspace's one `write_atomic`.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RgbdError> {
     let io = |source| RgbdError::Io {
         path: path.to_path_buf(),
@@ -327,5 +329,33 @@ mod tests {
         assert!(encode_color_png(p, &[0; 11], 2, 2).is_err());
         assert!(encode_depth_png(p, &[0.0; 3], 2, 2).is_err());
         assert!(encode_depth_png(p, &[], 0, 0).is_err());
+    }
+
+    #[test]
+    fn write_atomic_replaces_and_leaves_no_temporary_file() {
+        let dir =
+            std::env::temp_dir().join(format!("anchorreg-write-atomic-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // Two targets of one stem get temporaries of their own (not `a.tmp` for both).
+        write_atomic(&dir.join("a.json"), b"one").unwrap();
+        write_atomic(&dir.join("a.txt"), b"two").unwrap();
+        write_atomic(&dir.join("a.json"), b"three").unwrap();
+        assert_eq!(std::fs::read(dir.join("a.json")).unwrap(), b"three");
+        assert_eq!(std::fs::read(dir.join("a.txt")).unwrap(), b"two");
+        // A failed rename (the target is a non-empty directory) removes the temporary.
+        std::fs::create_dir_all(dir.join("busy").join("inside")).unwrap();
+        match write_atomic(&dir.join("busy"), b"x") {
+            Err(RgbdError::Io { path, .. }) => assert_eq!(path, dir.join("busy")),
+            other => panic!("{other:?}"),
+        }
+        let mut names: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["a.json", "a.txt", "busy"]);
+        assert!(write_atomic(&dir.join("missing").join("f"), b"x").is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

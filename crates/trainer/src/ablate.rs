@@ -13,7 +13,7 @@
 //!    skipped when it is already at the step budget;
 //! 2. evaluate the final checkpoint on every evaluation set with the training-time path
 //!    ([`crate::eval::Method::Training`], the only path the baselines have), and the Ours
-//!    variants also with the paper's test-time path ([`crate::register::Registrar`]);
+//!    variants also with the paper's test-time path ([`anchorreg::registrar::Registrar`]);
 //!    results are cached in `OUT/<slug>/eval/` by checkpoint step and pair list.
 //!
 //! The evaluation sets are a held-out rendered set (written once to `OUT/heldout/` in the
@@ -36,10 +36,11 @@ use crate::config::{Components, Method, TrainConfig};
 use crate::eval::{
     self, EvalSummary, PairRecord, evaluate_pair, load_model, merge_summaries, summarize_records,
 };
-use crate::register::{Registrar, RegistrarConfig};
+use anchorreg::registrar::{Registrar, RegistrarConfig};
 use crate::train::checkpoint::{self, write_atomic};
-use crate::train::data::open_dataset;
-use crate::train::log::{progress_bar, read_steps};
+use anchorreg_rgbd::loaders::discover::open_dataset;
+use crate::progress::{NoProgress, Progress};
+use crate::train::log::read_steps;
 use crate::train::{TrainRunOptions, run};
 
 /// Default training steps per variant: about 4 minutes of the CPU preset on 2 idle cores
@@ -221,8 +222,6 @@ pub struct AblationOptions {
     pub extra: Vec<ExtraSet>,
     /// Also evaluate the Ours variants with the paper's test-time path.
     pub test_time: bool,
-    /// Draw a progress bar on stderr.
-    pub progress: bool,
     /// Where the networks train and run.
     pub device: tch::Device,
 }
@@ -515,7 +514,6 @@ fn train_variant(
             resume: latest.is_some(),
             steps: Some(config.optim.steps),
             validation_clips: 0,
-            progress: false,
             device,
         };
         let summary = run(config, run_dir, &options)?;
@@ -549,6 +547,14 @@ fn train_variant(
 /// Trains and evaluates every variant of `options` and writes `OUT/ablation.md` and
 /// `OUT/ablation.json` (module docs). Returns the report.
 pub fn run_ablation(options: &AblationOptions) -> Result<AblationReport, TrainerError> {
+    run_ablation_with_progress(options, &NoProgress)
+}
+
+/// As [`run_ablation`], reporting each variant's training and evaluation to `progress`.
+pub fn run_ablation_with_progress(
+    options: &AblationOptions,
+    progress: &dyn Progress,
+) -> Result<AblationReport, TrainerError> {
     options.base.validate()?;
     if options.steps == 0 {
         return Err(TrainerError::Config {
@@ -587,11 +593,8 @@ pub fn run_ablation(options: &AblationOptions) -> Result<AblationReport, Trainer
         .filter(|v| v.method == Method::Ours)
         .count();
     let paths_per_set = options.variants.len() + if options.test_time { ours_count } else { 0 };
-    let bar = progress_bar(
-        (options.variants.len() + sets.len() * paths_per_set) as u64,
-        options.progress,
-    )?;
-    bar.enable_steady_tick(std::time::Duration::from_millis(500));
+    let bar = progress;
+    bar.set_length((options.variants.len() + sets.len() * paths_per_set) as u64);
 
     let mut training = Vec::new();
     let mut variant_rows: Vec<Vec<AblationRow>> = vec![Vec::new(); sets.len()];
@@ -626,26 +629,33 @@ pub fn run_ablation(options: &AblationOptions) -> Result<AblationReport, Trainer
             } else {
                 Err(model.net)
             };
-        let net = match &holder {
-            Ok(r) => r.network(),
-            Err(n) => n,
-        };
         let registrar = holder.as_ref().ok();
         for (k, (set, _)) in sets.iter().enumerate() {
             let key = set.key();
             let slug = set.name.replace(' ', "-");
             bar.set_message(format!("evaluating {} on {}", v.name, set.name));
-            let records = cached_records(
-                &run_dir.join("eval").join(format!("{slug}-training.json")),
-                trained.steps,
-                &key,
-                || {
-                    set.evaluate(&eval::Method::Training {
-                        net,
-                        config: &trained_config,
-                    })
-                },
-            )?;
+            let records = {
+                // Borrowed for the training path only: the test-time path below locks it.
+                let guard;
+                let net: &anchorreg_network::FeatureNetwork = match &holder {
+                    Ok(r) => {
+                        guard = r.network();
+                        &guard
+                    }
+                    Err(n) => n,
+                };
+                cached_records(
+                    &run_dir.join("eval").join(format!("{slug}-training.json")),
+                    trained.steps,
+                    &key,
+                    || {
+                        set.evaluate(&eval::Method::Training {
+                            net,
+                            config: &trained_config,
+                        })
+                    },
+                )?
+            };
             variant_rows[k].push(AblationRow {
                 variant: v.name.to_string(),
                 path: "training".into(),
@@ -671,7 +681,7 @@ pub fn run_ablation(options: &AblationOptions) -> Result<AblationReport, Trainer
         }
         training.push((v.name.to_string(), trained));
     }
-    bar.finish_and_clear();
+    bar.finish();
 
     let mut tables = Vec::new();
     for (k, (set, references)) in sets.iter().enumerate() {

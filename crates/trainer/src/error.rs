@@ -64,47 +64,19 @@ pub enum TrainerError {
         /// Which value.
         what: String,
     },
-    /// An input image cannot be used: corrupt, not the expected pixel format (e.g. depth
-    /// that is not single-channel 16-bit), or a size that does not match.
-    #[error("bad image {path}: {reason}")]
-    BadImage {
-        /// The image file.
-        path: std::path::PathBuf,
-        /// What is wrong.
-        reason: String,
-    },
-    /// A camera intrinsics file is malformed or holds unusable values (NaN, non-positive
-    /// focal length, a size that differs from the images).
-    #[error("bad intrinsics in {path}: {reason}")]
-    Intrinsics {
-        /// The intrinsics file.
-        path: std::path::PathBuf,
-        /// What is wrong, naming the value.
-        reason: String,
-    },
-    /// A depth image has no valid pixel (every value is 0, 65535 or beyond the range).
-    #[error("depth image {path} has no valid pixel")]
-    EmptyDepth {
-        /// The depth file (or the frame's name).
-        path: std::path::PathBuf,
-    },
-    /// A frame index outside the sequence.
-    #[error("frame {index} out of range: {dataset} has {len} frames (0..{len})")]
-    FrameOutOfRange {
-        /// The index asked for.
-        index: usize,
-        /// Number of frames.
-        len: usize,
-        /// The dataset directory.
-        dataset: std::path::PathBuf,
-    },
-    /// An output file could not be encoded.
-    #[error("cannot encode {path}: {reason}")]
-    Encode {
-        /// The file being written.
-        path: std::path::PathBuf,
-        /// What failed.
-        reason: String,
+    /// Registration (the test-time path, the bridged kernels, the shared stages) failed.
+    #[error(transparent)]
+    Register(#[from] anchorreg::RegisterError),
+    /// Reading data or writing a file failed.
+    #[error(transparent)]
+    Rgbd(#[from] anchorreg_rgbd::RgbdError),
+    /// A geometry routine (a metric, a synchronization) rejected its input.
+    #[error("{op}: {source}")]
+    Geometry {
+        /// The operation.
+        op: String,
+        /// The geometry crate's error.
+        source: anchorreg_geometry::GeometryError,
     },
 }
 
@@ -113,5 +85,26 @@ impl TrainerError {
     pub fn torch(context: impl Into<String>) -> impl FnOnce(tch::TchError) -> Self {
         let context = context.into();
         move |source| Self::Torch { context, source }
+    }
+
+    /// Wraps a geometry error with the operation that met it.
+    pub fn geometry(op: impl Into<String>) -> impl FnOnce(anchorreg_geometry::GeometryError) -> Self {
+        let op = op.into();
+        move |source| Self::Geometry { op, source }
+    }
+
+    /// Whether the error is the method failing on its input (a degenerate kernel input, a
+    /// non-finite value) rather than bad data or a broken set-up: a training step skips
+    /// such a clip and evaluation records such a pair as a failure.
+    pub fn is_method_failure(&self) -> bool {
+        use anchorreg::RegisterError as R;
+        match self {
+            Self::Kernel { .. } | Self::NonFinite { .. } | Self::Geometry { .. } => true,
+            Self::Register(e) => matches!(
+                e,
+                R::Geometry { .. } | R::Matching { .. } | R::Kernel { .. } | R::NonFinite { .. }
+            ),
+            _ => false,
+        }
     }
 }

@@ -24,10 +24,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::TrainerError;
 use crate::baselines::{forward, method_name};
-use crate::bridge::Tape;
+use anchorreg::bridge::Tape;
 use crate::config::TrainConfig;
-use crate::pipeline::clip::PreparedClip;
-use crate::register::{Registrar, Registration};
+use anchorreg::pipeline::clip::PreparedClip;
+use anchorreg::registrar::{Registrar, Registration};
 use crate::train::checkpoint;
 
 /// Correspondences evaluated per pair (the most confident; all where fewer).
@@ -131,15 +131,6 @@ struct Estimate {
     failed: Option<String>,
 }
 
-/// Whether an error is the method failing on this pair (recorded as a failure with the
-/// identity pose) rather than bad input or a broken set-up (returned).
-fn is_method_failure(e: &TrainerError) -> bool {
-    matches!(
-        e,
-        TrainerError::Kernel { .. } | TrainerError::NonFinite { .. }
-    )
-}
-
 /// Runs the training-time path of `config` on a clip in evaluation mode; the relative
 /// estimates `(i, j, T_ij)` of every pair of its views.
 pub fn forward_eval(
@@ -177,7 +168,8 @@ fn estimate(
         Method::Identity => Ok((Se3::identity(), None)),
         Method::Registrar(registrar) => registrar
             .register(source, target)
-            .and_then(|r| Ok((r.t_ij.to_se3()?, Some(r)))),
+            .map(|r| (r.t_ij, Some(r)))
+            .map_err(TrainerError::from),
         Method::Training { net, config } => {
             let clip = Clip {
                 frames: vec![source.clone(), target.clone()],
@@ -200,7 +192,7 @@ fn estimate(
             registration,
             failed: None,
         }),
-        Err(e) if is_method_failure(&e) => Ok(Estimate {
+        Err(e) if e.is_method_failure() => Ok(Estimate {
             pose: Se3::identity(),
             registration: None,
             failed: Some(e.to_string()),
@@ -233,15 +225,14 @@ fn ground_truth(
     i: usize,
     j: usize,
 ) -> Result<Se3, TrainerError> {
-    let (Some(pose_i), Some(pose_j)) = (source.pose, target.pose) else {
-        return Err(TrainerError::Data {
+    source
+        .ground_truth_to(target)
+        .ok_or_else(|| TrainerError::Data {
             reason: format!(
                 "pair ({i}, {j}) ({} and {}) lacks ground-truth poses",
                 source.name, target.name
             ),
-        });
-    };
-    Ok(Se3::relative(&pose_i, &pose_j))
+        })
 }
 
 /// Scores every pair of a clip from one forward pass of the training-time path (the
@@ -265,7 +256,7 @@ pub fn evaluate_clip(
     let clock = Instant::now();
     let relative = match forward_eval(net, config, clip) {
         Ok(r) => Ok(r),
-        Err(e) if is_method_failure(&e) => Err(e.to_string()),
+        Err(e) if e.is_method_failure() => Err(e.to_string()),
         Err(e) => return Err(e),
     };
     let pairs = crate::baselines::all_pairs(clip.frames.len());
@@ -315,10 +306,7 @@ fn score(
         registration,
         failed,
     } = estimate;
-    let error: PoseError = pose_error(&estimate, truth).map_err(|e| TrainerError::Kernel {
-        op: "metrics".into(),
-        reason: e.to_string(),
-    })?;
+    let error: PoseError = pose_error(&estimate, truth).map_err(TrainerError::geometry("metrics"))?;
     let chamfer_m = aligned_chamfer_distance(&cloud(source, 4), &cloud(target, 4), &estimate)
         .ok()
         .map(|c| c.symmetric);
@@ -395,10 +383,7 @@ pub fn summarize_records(
             translation_cm: r.error.translation_cm,
         })
         .collect();
-    let pose = summarize_pose_errors(&errors).map_err(|e| TrainerError::Kernel {
-        op: "metrics".into(),
-        reason: e.to_string(),
-    })?;
+    let pose = summarize_pose_errors(&errors).map_err(TrainerError::geometry("metrics"))?;
     let chamfers: Vec<f64> = records.iter().filter_map(|r| r.chamfer_m).collect();
     let chamfer_m = summarize(&chamfers, &[]).ok().map(|s| s.mean);
     let percent = |s: &anchorreg_geometry::metrics::ErrorSummary| {
@@ -555,7 +540,7 @@ pub struct TrainedModel {
 pub fn load_model(path: &Path) -> Result<TrainedModel, TrainerError> {
     let (weights, config) = if path.as_os_str() == "default" {
         (
-            crate::default_model::checkpoint_path()?,
+            anchorreg::default_model::checkpoint_path()?,
             crate::default_model::train_config()?,
         )
     } else {

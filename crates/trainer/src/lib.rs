@@ -1,22 +1,23 @@
-//! The anchorreg pipeline over libtorch: it joins the hand-written kernels of the
-//! geometry and matching crates to the network's autograd graph through [`bridge`].
+//! Training the anchorreg network: the paper's training-time forward pass
+//! ([`pipeline`]), the losses, Adam, configurations, the training loop with its
+//! checkpoints ([`train`]), the SyncMatch-style baselines ([`baselines`]), evaluation
+//! ([`eval`]) and the ablation table ([`ablate`]). Registration itself (the test-time
+//! path, the kernels' bridge to autograd) is the [`anchorreg`] crate, which this one
+//! builds on.
 
 pub mod ablate;
 pub mod adam;
 pub mod baselines;
-pub mod bridge;
 pub mod config;
 pub mod default_model;
 pub mod error;
 pub mod eval;
-pub mod export;
-pub mod kernels;
 pub mod losses;
 pub mod pipeline;
-pub mod register;
+pub mod progress;
 pub mod train;
 
 pub use adam::Adam;
-pub use bridge::{BridgedOp, HostTensor, Tape};
 pub use config::{Components, Method, TrainConfig};
 pub use error::TrainerError;
+pub use progress::{NoProgress, Progress};

@@ -31,5 +31,5 @@ pub use kdtree::KdTree3;
 pub use pose::{PoseError, pose_error, rotation_error_deg, translation_error_cm};
 pub use summary::{
     Accuracy, ErrorSummary, PoseSummary, ROTATION_THRESHOLDS_DEG, TRANSLATION_THRESHOLDS_CM,
-    summarize, summarize_pose_errors,
+    median, summarize, summarize_pose_errors,
 };

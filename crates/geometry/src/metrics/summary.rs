@@ -84,11 +84,7 @@ pub(crate) fn summarize_with_failures(
     sorted.sort_by(f64::total_cmp);
     let n = sorted.len();
     let mean = sorted.iter().sum::<f64>() / n as f64;
-    let median = if n % 2 == 1 {
-        sorted[n / 2]
-    } else {
-        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
-    };
+    let median = median_of_sorted(&sorted);
     let total = (n + failures) as f64;
     let accuracy = thresholds
         .iter()
@@ -107,6 +103,31 @@ pub(crate) fn summarize_with_failures(
         median,
         accuracy,
     })
+}
+
+/// The median of `values` (the mean of the two middle values for an even count), NaN for
+/// an empty list; NaN entries sort last ([`f64::total_cmp`]).
+///
+/// ```
+/// # use anchorreg_geometry::metrics::median;
+/// approx::assert_relative_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+/// approx::assert_relative_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+/// assert!(median(&[]).is_nan());
+/// ```
+pub fn median(values: &[f64]) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    median_of_sorted(&sorted)
+}
+
+/// The median of an ascending list, NaN when empty.
+fn median_of_sorted(sorted: &[f64]) -> f64 {
+    let n = sorted.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => sorted[n / 2],
+        _ => 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]),
+    }
 }
 
 /// Summaries of rotation (5/10/45 degrees) and translation (5/10/25 cm) errors.

@@ -8,9 +8,13 @@
 //!   `intrinsic/`), colour resampled onto the depth grid.
 //! - [`tum`]: TUM RGB-D (`rgb.txt`, `depth.txt`, `groundtruth.txt`).
 //!
+//! [`discover`] opens a directory of any of these layouts (or of several sequences)
+//! without being told which.
+//!
 //! Every loaded [`RgbdFrame`] holds colour and depth in register on the depth image's
 //! grid, depth in metres with `0.0` for invalid pixels, and the camera-to-world pose.
 
+pub mod discover;
 pub mod image_io;
 pub mod scannet;
 pub mod text;

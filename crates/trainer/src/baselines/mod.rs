@@ -16,11 +16,11 @@ use anchorreg_geometry::sync::{PairwisePose, SyncOptions, synchronize};
 use tch::Tensor;
 
 use crate::TrainerError;
-use crate::bridge::Tape;
+use anchorreg::bridge::Tape;
 use crate::config::{Method, TrainConfig};
-use crate::kernels::SyncStepOp;
-use crate::pipeline::clip::PreparedClip;
-use crate::pipeline::inner::{PairMatch, to_se3};
+use anchorreg::kernels::SyncStepOp;
+use anchorreg::pipeline::clip::PreparedClip;
+use anchorreg::pipeline::inner::{PairMatch, to_se3};
 use crate::pipeline::{self, StepOutput};
 use anchorreg_network::FeatureNetwork;
 

@@ -31,12 +31,12 @@ use super::{
     all_pairs, pair_from_absolute, relative_from_absolute, synchronize_edges,
 };
 use crate::TrainerError;
-use crate::bridge::Tape;
+use anchorreg::bridge::Tape;
 use crate::config::{Method, TrainConfig};
-use crate::kernels::{KabschOp, RetractOp};
+use anchorreg::kernels::{KabschOp, RetractOp};
 use crate::losses::sequence_weight;
-use crate::pipeline::clip::{PointGrid, PreparedClip};
-use crate::pipeline::inner::{PairMatch, from_se3, to_se3};
+use anchorreg::pipeline::clip::{PointGrid, PreparedClip};
+use anchorreg::pipeline::inner::{PairMatch, from_se3, to_se3};
 use crate::pipeline::{StageTimes, StepOutput};
 
 /// Valid-depth pixels of `grid` on the coarsest regular stride that keeps at most `max`
@@ -327,10 +327,7 @@ fn geometric_scores(
         Some(&x_r),
         &SampsonOptions::default(),
     )
-    .map_err(|e| TrainerError::Kernel {
-        op: "geometric cost".into(),
-        reason: e.to_string(),
-    })?;
+    .map_err(TrainerError::geometry("geometric cost"))?;
     let scale = scale_px * scale_px;
     // A non-finite cost (degenerate geometry) rules the candidate out.
     let gamma: Vec<f32> = cost

@@ -15,9 +15,10 @@
 //! training step `s` takes clip `s mod n` of epoch `s / n`. The data position is therefore
 //! a function of the step counter alone, which makes a resumed run draw the same clips.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use anchorreg_rgbd::loaders::{Sequence, scannet, threedmatch};
+use anchorreg_rgbd::loaders::{Sequence, threedmatch};
+use anchorreg_rgbd::loaders::discover::open_dataset;
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence, scene_seed};
 use anchorreg_rgbd::sampling::{ClipRef, ClipSampler};
 use anchorreg_rgbd::writer::RenderManifest;
@@ -90,75 +91,6 @@ impl Sequences {
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Self::Synthetic(sequences))
     }
-}
-
-/// Opens every sequence under `dir`: the directory itself when it is a 3DMatch or ScanNet
-/// sequence, else each subdirectory (3DMatch scenes with `seq-*` folders included).
-pub fn open_dataset(dir: &Path) -> Result<Vec<Sequence>, TrainerError> {
-    if !dir.is_dir() {
-        return Err(TrainerError::Data {
-            reason: format!("dataset directory {} does not exist", dir.display()),
-        });
-    }
-    if let Some(seq) = open_sequence(dir)? {
-        return Ok(vec![seq]);
-    }
-    let mut subdirs: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|source| TrainerError::Io {
-            path: dir.to_path_buf(),
-            source,
-        })?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_dir())
-        .collect();
-    subdirs.sort();
-    let mut out = Vec::new();
-    for sub in subdirs {
-        if let Some(seq) = open_sequence(&sub)? {
-            out.push(seq);
-        } else if has_seq_dirs(&sub) {
-            out.extend(
-                threedmatch::open_scene(&sub)
-                    .map_err(data_error(format!("opening scene {}", sub.display())))?,
-            );
-        }
-    }
-    if out.is_empty() {
-        return Err(TrainerError::Data {
-            reason: format!(
-                "no 3DMatch or ScanNet sequence found in {} or its subdirectories",
-                dir.display()
-            ),
-        });
-    }
-    Ok(out)
-}
-
-fn has_seq_dirs(dir: &Path) -> bool {
-    std::fs::read_dir(dir).is_ok_and(|entries| {
-        entries
-            .filter_map(Result::ok)
-            .any(|e| e.file_name().to_string_lossy().starts_with("seq-") && e.path().is_dir())
-    })
-}
-
-/// Opens `dir` when it looks like one sequence; `None` when it holds no frames itself.
-fn open_sequence(dir: &Path) -> Result<Option<Sequence>, TrainerError> {
-    let context = format!("opening {}", dir.display());
-    if dir.join("color").is_dir() && dir.join("depth").is_dir() {
-        return scannet::open(dir).map(Some).map_err(data_error(context));
-    }
-    let has_frames = std::fs::read_dir(dir).is_ok_and(|entries| {
-        entries
-            .filter_map(Result::ok)
-            .any(|e| e.file_name().to_string_lossy().starts_with("frame-"))
-    });
-    if has_frames {
-        return threedmatch::open(dir)
-            .map(Some)
-            .map_err(data_error(context));
-    }
-    Ok(None)
 }
 
 /// The training sequences of a configuration (see the module docs for the choice).

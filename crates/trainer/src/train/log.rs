@@ -7,7 +7,6 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use crate::TrainerError;
@@ -151,18 +150,3 @@ pub fn read_steps(path: &Path) -> Result<Vec<StepRecord>, TrainerError> {
         .collect()
 }
 
-/// The progress bar of long runs (training, ablation): elapsed time, bar, position and a
-/// message, drawn on stderr when `visible`.
-pub fn progress_bar(len: u64, visible: bool) -> Result<ProgressBar, TrainerError> {
-    let target = if visible {
-        ProgressDrawTarget::stderr()
-    } else {
-        ProgressDrawTarget::hidden()
-    };
-    let style = ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
-        .map_err(|e| TrainerError::Config {
-            reason: format!("progress bar template: {e}"),
-        })?
-        .progress_chars("=> ");
-    Ok(ProgressBar::with_draw_target(Some(len), target).with_style(style))
-}

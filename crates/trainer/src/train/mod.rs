@@ -6,8 +6,8 @@
 //! - [`checkpoint`]: exact, atomic checkpoints (network, Adam, step counter);
 //! - [`validate`]: pose errors on held-out clips beside the identity pose;
 //! - [`log`]: JSON-lines metrics; [`plot`]: the PNG loss curves;
-//! - [`run`]: a whole run in a run directory (progress bar, validation and checkpoints
-//!   every K steps, the stop file).
+//! - [`run`]: a whole run in a run directory (progress reports, validation and
+//!   checkpoints every K steps, the stop file).
 
 pub mod checkpoint;
 pub mod data;
@@ -20,6 +20,6 @@ pub mod validate;
 pub use checkpoint::TrainState;
 pub use data::ClipSource;
 pub use log::{StepRecord, StepSeconds};
-pub use run::{RunSummary, STOP_FILE, TrainRunOptions, run};
+pub use run::{RunSummary, STOP_FILE, TrainRunOptions, run, run_with_progress};
 pub use step::Trainer;
 pub use validate::{ErrorStats, ValidationRecord, validate};

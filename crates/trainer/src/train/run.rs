@@ -21,13 +21,14 @@ use tch::Device;
 
 use super::checkpoint::{self, write_atomic};
 use super::data::{ClipSource, validation_clips};
-use super::log::{JsonLines, StepRecord, progress_bar, read_steps};
+use super::log::{JsonLines, StepRecord, read_steps};
 use super::plot::write_loss_plot;
 use super::step::Trainer;
 use super::validate::{ValidationRecord, validate};
+use crate::progress::{NoProgress, Progress};
 use crate::TrainerError;
 use crate::config::TrainConfig;
-use crate::pipeline::clip::PreparedClip;
+use anchorreg::pipeline::clip::PreparedClip;
 
 /// The name of the stop file in a run directory.
 pub const STOP_FILE: &str = "STOP";
@@ -41,8 +42,6 @@ pub struct TrainRunOptions {
     pub steps: Option<usize>,
     /// Held-out clips per validation (0: no validation).
     pub validation_clips: usize,
-    /// Draw a progress bar on stderr.
-    pub progress: bool,
     /// Where the network lives.
     pub device: Device,
 }
@@ -53,7 +52,6 @@ impl Default for TrainRunOptions {
             resume: false,
             steps: None,
             validation_clips: 8,
-            progress: false,
             device: Device::Cpu,
         }
     }
@@ -83,7 +81,12 @@ fn prepare(
     clip: &anchorreg_rgbd::Clip,
     device: Device,
 ) -> Result<PreparedClip, TrainerError> {
-    PreparedClip::new(clip, config.data.image_size, config.data.max_depth, device)
+    Ok(PreparedClip::new(
+        clip,
+        config.data.image_size,
+        config.data.max_depth,
+        device,
+    )?)
 }
 
 /// Trains `config` in `run_dir` (created if missing).
@@ -91,6 +94,17 @@ pub fn run(
     config: &TrainConfig,
     run_dir: &Path,
     options: &TrainRunOptions,
+) -> Result<RunSummary, TrainerError> {
+    run_with_progress(config, run_dir, options, &NoProgress)
+}
+
+/// As [`run`], reporting each step (loss, clips per second) and each validation to
+/// `progress`.
+pub fn run_with_progress(
+    config: &TrainConfig,
+    run_dir: &Path,
+    options: &TrainRunOptions,
+    progress: &dyn Progress,
 ) -> Result<RunSummary, TrainerError> {
     config.validate()?;
     let io = |path: &Path| {
@@ -134,7 +148,8 @@ pub fn run(
     let mut steps_log = JsonLines::open(&steps_path, start_step)?;
     let mut validation_log = JsonLines::open(&run_dir.join("validation.jsonl"), start_step + 1)?;
 
-    let bar = progress_bar(target as u64, options.progress)?;
+    let bar = progress;
+    bar.set_length(target as u64);
     bar.set_position(start_step as u64);
 
     if start_step == 0 && !validation.is_empty() {
@@ -193,7 +208,7 @@ pub fn run(
             write_loss_plot(&read_steps(&steps_path)?, &run_dir.join("loss.png"))?;
         }
     }
-    bar.finish_and_clear();
+    bar.finish();
     let end_step = trainer.step();
     let checkpoint = match last_checkpoint {
         Some((step, dir)) if step == end_step => dir,

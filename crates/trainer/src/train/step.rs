@@ -22,9 +22,9 @@ use super::checkpoint::{self, TrainState, first_non_finite};
 use super::log::{StepRecord, StepSeconds, finite};
 use crate::adam::Adam;
 use crate::baselines::forward;
-use crate::bridge::Tape;
+use anchorreg::bridge::Tape;
 use crate::config::TrainConfig;
-use crate::pipeline::clip::PreparedClip;
+use anchorreg::pipeline::clip::PreparedClip;
 use crate::{TrainerError, pipeline};
 
 /// The libtorch seed of training step `step` of a run seeded with `seed`.
@@ -186,6 +186,7 @@ impl Trainer {
             Err(TrainerError::Kernel { op, reason }) => {
                 record.skipped = Some(format!("kernel {op}: {reason}"))
             }
+            Err(e) if e.is_method_failure() => record.skipped = Some(e.to_string()),
             Err(e) => return Err(e),
         }
         if record.skipped.is_some() {

@@ -9,9 +9,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::TrainerError;
 use crate::baselines::forward;
-use crate::bridge::Tape;
+use anchorreg::bridge::Tape;
 use crate::config::TrainConfig;
-use crate::pipeline::clip::PreparedClip;
+use anchorreg::pipeline::clip::PreparedClip;
 
 /// Median and mean rotation (degrees) and translation (centimetres) errors.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

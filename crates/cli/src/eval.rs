@@ -1,0 +1,245 @@
+//! `anchorreg eval`: registers the pairs of a sequence (or of every sequence of a dataset
+//! directory, such as a set `cargo xtask render` wrote) and prints the registration and
+//! correspondence tables (UR&R protocol by default), beside the identity pose and any
+//! merged summaries (the classical peers').
+//!
+//! ```text
+//! anchorreg eval --dataset DIR [--layout auto|threedmatch|scannet|tum]
+//!                [--checkpoint default|RUN_DIR|CHECKPOINT_DIR|MODEL_DIR|FILE]
+//!                [--pipeline test-time|training] [--gap 20] [--sliding] [--size N]
+//!                [--name NAME] [--peers DIR...] [--out DIR]
+//! ```
+//!
+//! `--pipeline test-time` (the default) is the paper's test-time path ([`Registrar`]);
+//! `--pipeline training` runs the training-time forward pass of the checkpoint's method
+//! and components (its training configuration) in evaluation mode on each pair, which is
+//! how the SyncMatch-style baselines and the ablation variants are evaluated.
+
+use std::path::PathBuf;
+
+use anchorreg_network::{FeatureNetwork, NetworkConfig};
+use anchorreg_rgbd::loaders::{Sequence, scannet, tum};
+use anchorreg_rgbd::sampling::{sliding_pairs, urr_test_pairs};
+use anchorreg_trainer::TrainConfig;
+use anchorreg_trainer::eval::{
+    EvalSummary, Method, PairRecord, evaluate_pair, load_model, markdown_tables, merge_summaries,
+    summarize_records,
+};
+use anchorreg::registrar::{Registrar, RegistrarConfig};
+use anchorreg_rgbd::loaders::discover::open_dataset;
+use anchorreg_rgbd::writer::write_atomic;
+use anyhow::{Context, Result, bail};
+use clap::ValueEnum;
+use indicatif::{ProgressBar, ProgressStyle};
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Layout {
+    /// TUM when the directory holds `rgb.txt`, else `threedmatch`.
+    Auto,
+    /// 3DMatch / 7-Scenes / SUN3D: one sequence, a scene of `seq-*` folders, or a
+    /// directory of sequences (what `anchorreg-render` writes).
+    Threedmatch,
+    /// ScanNet as exported by SensReader.
+    Scannet,
+    /// TUM RGB-D (intrinsics from the sequence name, else freiburg1).
+    Tum,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Pipeline {
+    /// The paper's test-time path (coarse matches as anchors, soft-argmax, Kabsch).
+    TestTime,
+    /// The training-time forward pass of the checkpoint's method in evaluation mode.
+    Training,
+}
+
+/// Evaluate registration on a sequence.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The sequence directory, or a directory of sequences.
+    #[arg(long)]
+    dataset: PathBuf,
+    /// Its layout.
+    #[arg(long, value_enum, default_value = "auto")]
+    layout: Layout,
+    /// The model: `default` (the embedded default model), a run directory, a checkpoint
+    /// directory, a model directory with `train-config.toml`, or a `.safetensors` file;
+    /// without one an untrained network with seed 0 is evaluated.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Which path registers a pair.
+    #[arg(long, value_enum, default_value = "test-time")]
+    pipeline: Pipeline,
+    /// Frames between the two frames of a pair.
+    #[arg(long, default_value_t = 20)]
+    gap: usize,
+    /// Every pair (k, k + gap) instead of the UR&R pairs frames[::gap].
+    #[arg(long)]
+    sliding: bool,
+    /// Network input size (default: `RegistrarConfig::default()`'s for the test-time path,
+    /// the training configuration's for the training path).
+    #[arg(long)]
+    size: Option<u32>,
+    /// The method's row name (default: ours, untrained, or the trained method's name).
+    #[arg(long)]
+    name: Option<String>,
+    /// Summaries to merge into the tables as extra rows: directories holding a
+    /// `summary.json` (the classical peers' or this tool's) or the files themselves.
+    #[arg(long, num_args = 1.., alias = "merge")]
+    peers: Vec<PathBuf>,
+    /// Output directory for `pairs.json`, `summary.json` and `summary.md`.
+    #[arg(long, default_value = "out/eval")]
+    out: PathBuf,
+}
+
+fn open(args: &Args) -> Result<Vec<Sequence>> {
+    let tum_layout = matches!(args.layout, Layout::Tum)
+        || (matches!(args.layout, Layout::Auto) && args.dataset.join("rgb.txt").is_file());
+    Ok(if tum_layout {
+        let name = args.dataset.to_string_lossy().to_string();
+        let intrinsics =
+            tum::TumIntrinsics::from_sequence_name(&name).unwrap_or(tum::TumIntrinsics::Freiburg1);
+        vec![tum::open(&args.dataset, &tum::TumOptions::new(intrinsics))?]
+    } else if matches!(args.layout, Layout::Scannet) {
+        vec![scannet::open(&args.dataset)?]
+    } else {
+        open_dataset(&args.dataset)?
+    })
+}
+
+
+/// The network and, where known, the configuration it was trained with.
+fn model(args: &Args) -> Result<(FeatureNetwork, Option<TrainConfig>, String)> {
+    Ok(match &args.checkpoint {
+        // The test-time path needs no training configuration: a bare weights file will do.
+        Some(path)
+            if args.pipeline == Pipeline::TestTime
+                && path.is_file()
+                && load_model(path).is_err() =>
+        {
+            let net = FeatureNetwork::load(path, anchorreg_network::default_device())
+                .with_context(|| format!("loading the network {}", path.display()))?;
+            (net, None, "ours".to_string())
+        }
+        Some(path) => {
+            let m = load_model(path)
+                .with_context(|| format!("loading the model {}", path.display()))?;
+            let name = match args.pipeline {
+                Pipeline::TestTime => "ours".to_string(),
+                Pipeline::Training => match m.config.method {
+                    anchorreg_trainer::Method::Ours => "ours (training path)".to_string(),
+                    other => anchorreg_trainer::baselines::method_name(other).to_string(),
+                },
+            };
+            (m.net, Some(m.config), name)
+        }
+        None => (
+            FeatureNetwork::with_seed(
+                &NetworkConfig::default(),
+                anchorreg_network::default_device(),
+                0,
+            )?,
+            None,
+            "untrained".to_string(),
+        ),
+    })
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let sequences =
+        open(&args).with_context(|| format!("cannot open {}", args.dataset.display()))?;
+    let mut pairs: Vec<(usize, usize, usize)> = Vec::new();
+    for (s, sequence) in sequences.iter().enumerate() {
+        let list = if args.sliding {
+            sliding_pairs(sequence.len(), args.gap)?
+        } else {
+            urr_test_pairs(sequence.len(), args.gap)?
+        };
+        pairs.extend(list.into_iter().map(|(i, j)| (s, i, j)));
+    }
+    if pairs.is_empty() {
+        bail!(
+            "{} (sequence lengths {:?}) gives no pair at gap {}",
+            args.dataset.display(),
+            sequences.iter().map(Sequence::len).collect::<Vec<_>>(),
+            args.gap
+        );
+    }
+    let (net, trained, default_name) = model(&args)?;
+    let name = args.name.clone().unwrap_or(default_name);
+    let registrar;
+    let training_config;
+    let method = match args.pipeline {
+        Pipeline::TestTime => {
+            let config = RegistrarConfig {
+                image_size: args.size.unwrap_or(RegistrarConfig::default().image_size),
+                ..RegistrarConfig::default()
+            };
+            registrar = Registrar::new(net, config);
+            Method::Registrar(&registrar)
+        }
+        Pipeline::Training => {
+            let mut config = trained.unwrap_or_else(TrainConfig::cpu);
+            if let Some(size) = args.size {
+                config.data.image_size = size;
+            }
+            config.validate()?;
+            training_config = (net, config);
+            Method::Training {
+                net: &training_config.0,
+                config: &training_config.1,
+            }
+        }
+    };
+    let bar = ProgressBar::new(pairs.len() as u64);
+    bar.set_style(ProgressStyle::with_template(
+        "{bar:40} {pos}/{len} pairs {elapsed} {msg}",
+    )?);
+    let mut ours: Vec<PairRecord> = Vec::new();
+    let mut identity: Vec<PairRecord> = Vec::new();
+    let named = sequences.len() > 1;
+    for &(s, i, j) in &pairs {
+        let sequence = &sequences[s];
+        let pair = sequence
+            .load_pair(i, j)
+            .with_context(|| format!("loading pair ({i}, {j}) of {}", sequence.name()))?;
+        let tag = |mut r: PairRecord| {
+            if named {
+                r.sequence = Some(sequence.name().to_string());
+            }
+            r
+        };
+        ours.push(tag(evaluate_pair(
+            &method,
+            &pair.source,
+            &pair.target,
+            i,
+            j,
+        )?));
+        identity.push(tag(evaluate_pair(
+            &Method::Identity,
+            &pair.source,
+            &pair.target,
+            i,
+            j,
+        )?));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let summaries = vec![
+        summarize_records(&name, &ours)?,
+        summarize_records("identity", &identity)?,
+    ];
+    let mut table: Vec<EvalSummary> = summaries.clone();
+    for note in merge_summaries(&mut table, &args.peers)? {
+        eprintln!("{note}");
+    }
+    let tables = markdown_tables(&table);
+    println!("{tables}");
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    write_atomic(&args.out.join("pairs.json"), serde_json::to_string_pretty(&ours)?.as_bytes())?;
+    write_atomic(&args.out.join("summary.json"), serde_json::to_string_pretty(&summaries)?.as_bytes())?;
+    write_atomic(&args.out.join("summary.md"), tables.as_bytes())?;
+    Ok(())
+}

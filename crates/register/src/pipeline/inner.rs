@@ -1,0 +1,346 @@
+//! The inner iteration (paper, Pixel Level Matching and Iterative Pose Refinement):
+//! windows around the anchors, the cost `D = -P - eta - gamma`, Sinkhorn, weighted
+//! Kabsch, the GRU update with the SE(3) retraction, and one synchronization step.
+//!
+//! [`match_pair`] and [`update_pose`] are the per-pair pieces of one inner iteration; the
+//! training crate's forward pass and the optional test-time inner iterations of
+//! [`crate::registrar::Registrar`] both call them.
+
+use anchorreg_geometry::sampson::{SampsonOptions, geometric_cost_matrix};
+use anchorreg_geometry::{Se3, So3};
+use anchorreg_matching::coherence::CoherenceBlock;
+use anchorreg_matching::sinkhorn::SinkhornOptions;
+use anchorreg_network::{PoseGru, PoseObservation, gru::pose_input};
+use nalgebra::{Matrix3, Point2, Point3, Vector3};
+use tch::{Kind, Tensor};
+
+use super::anchors::{Anchors, inner};
+use super::clip::PointGrid;
+use crate::RegisterError;
+use crate::bridge::Tape;
+use crate::kernels::{CoherenceOp, KabschOp, RetractOp, SinkhornOp};
+
+/// Scores given to window pixels without depth, so that Sinkhorn sends their mass to the
+/// dustbin.
+const INVALID_SCORE: f64 = -1e3;
+
+/// The matching problem of one frame pair in one inner iteration.
+pub struct PairMatch {
+    /// The frames.
+    pub i: usize,
+    /// The frames.
+    pub j: usize,
+    /// Per window block, the inner plan `M^px` `[w^2, w^2]` (with gradient).
+    pub plans: Vec<Tensor>,
+    /// Per block, the points of frame `i`'s window pixels `[w^2, 3]` (constant).
+    pub source: Vec<Tensor>,
+    /// Per block, the points of frame `j`'s window pixels `[w^2, 3]` (constant).
+    pub target: Vec<Tensor>,
+}
+
+impl PairMatch {
+    /// Soft correspondences for Kabsch: for each source pixel `r`, its matched mass
+    /// `m_r = sum_s M_rs` and the expected target `sum_s M_rs x_s / m_r`. Weighted Kabsch
+    /// on these has the same minimizer as on all `(r, s)` with weights `M_rs`.
+    pub fn expected(&self) -> (Tensor, Tensor, Tensor) {
+        let src = Tensor::cat(&self.source, 0);
+        let mass: Vec<Tensor> = self
+            .plans
+            .iter()
+            .map(|m| m.sum_dim_intlist(1, false, Kind::Float))
+            .collect();
+        let expected: Vec<Tensor> = self
+            .plans
+            .iter()
+            .zip(&self.target)
+            .zip(&mass)
+            .map(|((m, t), w)| m.matmul(t) / w.clamp_min(1e-9).unsqueeze(1))
+            .collect();
+        (src, Tensor::cat(&expected, 0), Tensor::cat(&mass, 0))
+    }
+
+    /// The registration loss `sum_rs M_rs |x_s - T x_r|^2 / sum_rs M_rs` under `(R, t)`.
+    pub fn registration_loss(&self, rotation: &Tensor, translation: &Tensor) -> Tensor {
+        let mut total = Tensor::zeros([], (Kind::Float, rotation.device()));
+        let mut mass = Tensor::zeros([], (Kind::Float, rotation.device()));
+        for ((m, x), y) in self.plans.iter().zip(&self.source).zip(&self.target) {
+            let moved = x.matmul(&rotation.transpose(0, 1)) + translation.unsqueeze(0);
+            let residual = (moved.unsqueeze(1) - y.unsqueeze(0))
+                .square()
+                .sum_dim_intlist(2, false, Kind::Float);
+            total += (m * residual).sum(Kind::Float);
+            mass += m.sum(Kind::Float);
+        }
+        total / mass.clamp_min(1e-6)
+    }
+
+    /// Mean matched mass per source pixel: the pair's confidence for synchronization.
+    pub fn confidence(&self) -> Tensor {
+        let rows: i64 = self.plans.iter().map(|m| m.size()[0]).sum();
+        let mass =
+            self.plans
+                .iter()
+                .map(|m| m.sum(Kind::Float))
+                .fold(None, |acc: Option<Tensor>, m| match acc {
+                    Some(a) => Some(a + m),
+                    None => Some(m),
+                });
+        mass.unwrap_or_else(|| Tensor::zeros([], (Kind::Float, tch::Device::Cpu)))
+            / rows.max(1) as f64
+    }
+}
+
+/// The learned scalars and switches the pixel-level matching reads.
+pub struct PixelSettings<'a> {
+    /// Softmax temperature of the feature similarity.
+    pub temperature: &'a Tensor,
+    /// Fine Sinkhorn dustbin score.
+    pub dustbin: &'a Tensor,
+    /// `sigma` of the spatial-coherence cost.
+    pub sigma_spatial: &'a Tensor,
+    /// Window side.
+    pub window: usize,
+    /// Sinkhorn iterations.
+    pub iterations: usize,
+    /// Use the spatial-coherence cost (SC).
+    pub spatial_coherence: bool,
+    /// Use the geometric cost (GC).
+    pub geometric_cost: bool,
+    /// The Sampson error is divided by this squared scale (px^2) before entering `D`.
+    pub geometric_scale_px: f64,
+}
+
+/// Pixels of the window of side `w` centred (rounded, clamped inside the grid) at `c`.
+fn window_pixels(grid: &PointGrid, c: &Point2<f64>, w: usize) -> Vec<usize> {
+    let half = (w / 2) as i64;
+    let cu = (c.x.round() as i64).clamp(half, grid.width as i64 - 1 - half);
+    let cv = (c.y.round() as i64).clamp(half, grid.height as i64 - 1 - half);
+    let mut out = Vec::with_capacity(w * w);
+    for dv in -half..=half {
+        for du in -half..=half {
+            out.push(((cv + dv) as usize) * grid.width + (cu + du) as usize);
+        }
+    }
+    out
+}
+
+fn points_tensor(grid: &PointGrid, pixels: &[usize]) -> Tensor {
+    let flat: Vec<f32> = pixels
+        .iter()
+        .flat_map(|&p| grid.points[p].map(|c| c as f32))
+        .collect();
+    Tensor::from_slice(&flat).view([pixels.len() as i64, 3])
+}
+
+fn pixel_points(grid: &PointGrid, pixels: &[usize]) -> Vec<Point2<f64>> {
+    pixels
+        .iter()
+        .map(|&p| Point2::new((p % grid.width) as f64, (p / grid.width) as f64))
+        .collect()
+}
+
+/// Builds and solves the pixel matching of pair `(i, j)` under the current `T_ij`:
+/// one `w^2 x w^2` Sinkhorn problem per shared anchor.
+#[allow(clippy::too_many_arguments)]
+pub fn match_pair(
+    tape: &mut Tape,
+    descriptors: &Tensor,
+    anchors: &Anchors,
+    grids: &[PointGrid],
+    i: usize,
+    j: usize,
+    t_ij: &Se3,
+    settings: &PixelSettings<'_>,
+) -> Result<Option<PairMatch>, RegisterError> {
+    let shared = anchors.shared(i, j);
+    if shared.is_empty() {
+        return Ok(None);
+    }
+    let (gi, gj) = (&grids[i], &grids[j]);
+    let w = settings.window;
+    let anchors_i: Vec<[f64; 3]> = shared
+        .iter()
+        .filter_map(|&a| anchors.points[a][i])
+        .collect();
+    let anchors_j: Vec<[f64; 3]> = shared
+        .iter()
+        .filter_map(|&a| anchors.points[a][j])
+        .collect();
+    let mut blocks = Vec::new();
+    let mut windows = Vec::new();
+    for &a in &shared {
+        let (Some(ci), Some(cj)) = (anchors.pixels[a][i], anchors.pixels[a][j]) else {
+            continue;
+        };
+        let (wi, wj) = (window_pixels(gi, &ci, w), window_pixels(gj, &cj, w));
+        blocks.push(CoherenceBlock {
+            rows: wi.clone(),
+            cols: wj.clone(),
+        });
+        windows.push((wi, wj));
+    }
+    let eta = if settings.spatial_coherence {
+        let op = CoherenceOp::new(
+            gi.points.clone(),
+            gj.points.clone(),
+            anchors_i,
+            anchors_j,
+            blocks,
+        );
+        Some(
+            tape.apply(Box::new(op), &[settings.sigma_spatial])?
+                .remove(0),
+        )
+    } else {
+        None
+    };
+    let feature_dim = descriptors.size()[1];
+    let flat = descriptors.view([descriptors.size()[0], feature_dim, -1]);
+    let sinkhorn_options = SinkhornOptions::to_tolerance(1e-6, settings.iterations);
+    let sampson = SampsonOptions::default();
+    let mut result = PairMatch {
+        i,
+        j,
+        plans: Vec::new(),
+        source: Vec::new(),
+        target: Vec::new(),
+    };
+    for (b, (wi, wj)) in windows.iter().enumerate() {
+        let index_i = Tensor::from_slice(&wi.iter().map(|&p| p as i64).collect::<Vec<_>>());
+        let index_j = Tensor::from_slice(&wj.iter().map(|&p| p as i64).collect::<Vec<_>>());
+        let zi = flat.get(i as i64).index_select(1, &index_i).transpose(0, 1); // [w^2, D]
+        let zj = flat.get(j as i64).index_select(1, &index_j).transpose(0, 1);
+        let mut scores = zi.matmul(&zj.transpose(0, 1)) / settings.temperature;
+        if let Some(eta) = &eta {
+            scores -= eta.get(b as i64).to_kind(Kind::Float);
+        }
+        if settings.geometric_cost {
+            let x_r: Vec<Point3<f64>> = wi.iter().map(|&p| Point3::from(gi.points[p])).collect();
+            let cost = geometric_cost_matrix(
+                t_ij,
+                &gi.camera,
+                &gj.camera,
+                &pixel_points(gi, wi),
+                &pixel_points(gj, wj),
+                Some(&x_r),
+                &sampson,
+            )
+            .map_err(RegisterError::geometry("geometric cost"))?;
+            let scale = settings.geometric_scale_px * settings.geometric_scale_px;
+            let gamma: Vec<f32> = cost.errors.iter().map(|e| (e / scale) as f32).collect();
+            scores -= Tensor::from_slice(&gamma).view([wi.len() as i64, wj.len() as i64]);
+        }
+        let valid_i: Vec<bool> = wi.iter().map(|&p| gi.valid[p]).collect();
+        let valid_j: Vec<bool> = wj.iter().map(|&p| gj.valid[p]).collect();
+        let mask = Tensor::from_slice(&valid_i)
+            .view([-1, 1])
+            .logical_and(&Tensor::from_slice(&valid_j).view([1, -1]));
+        let scores = scores.where_self(&mask, &Tensor::from(INVALID_SCORE as f32));
+        let plan = tape
+            .apply(
+                Box::new(SinkhornOp::new(sinkhorn_options)),
+                &[&scores, settings.dustbin],
+            )?
+            .remove(0);
+        let valid_rows = Tensor::from_slice(&valid_i)
+            .to_kind(Kind::Float)
+            .unsqueeze(1);
+        let valid_cols = Tensor::from_slice(&valid_j)
+            .to_kind(Kind::Float)
+            .unsqueeze(0);
+        result.plans.push(inner(&plan) * valid_rows * valid_cols);
+        result.source.push(points_tensor(gi, wi));
+        result.target.push(points_tensor(gj, wj));
+    }
+    Ok(if result.plans.is_empty() {
+        None
+    } else {
+        Some(result)
+    })
+}
+
+/// Weighted Kabsch of a pair's soft correspondences as a bridged op: `(R, t)` tensors.
+pub fn kabsch_pose(tape: &mut Tape, pair: &PairMatch) -> Result<(Tensor, Tensor), RegisterError> {
+    let (src, dst, weights) = pair.expected();
+    let mut pose = tape.apply(
+        Box::new(KabschOp::default()),
+        &[&src.to_kind(Kind::Float), &dst, &weights],
+    )?;
+    let t = pose.pop().unwrap_or_default();
+    let r = pose.pop().unwrap_or_default();
+    Ok((r, t))
+}
+
+/// The pose update of one matched pair in one inner iteration, from its current estimate
+/// `current` (`T_ij`, camera `i` into camera `j`): weighted Kabsch of the soft
+/// correspondences ([`kabsch_pose`]); with the pose block, the GRU step on the Kabsch
+/// pose (its `hidden` state updated in place) and the retraction `T_kabsch * Exp(xi)`.
+/// Returns `(R [3,3], t [3])` on the tape, or `None` where Kabsch fails.
+pub fn update_pose(
+    tape: &mut Tape,
+    gru: &PoseGru,
+    hidden: &mut Tensor,
+    pair: &PairMatch,
+    current: &Se3,
+    pose_block: bool,
+) -> Result<Option<(Tensor, Tensor)>, RegisterError> {
+    let Ok((r, t)) = kabsch_pose(tape, pair) else {
+        return Ok(None);
+    };
+    if !pose_block {
+        return Ok(Some((r, t)));
+    }
+    let kabsch_host = to_se3(&r, &t)?;
+    let (r_prev, t_prev) = from_se3(current);
+    let twist_of = |xi: anchorreg_geometry::Twist| {
+        Tensor::from_slice(&xi.iter().map(|v| *v as f32).collect::<Vec<_>>()).view([1, 6])
+    };
+    let (src, dst, w) = pair.expected();
+    let observation = PoseObservation {
+        source: &src.unsqueeze(0),
+        target: &dst.unsqueeze(0),
+        weights: &w.unsqueeze(0),
+        rotation: &r_prev.unsqueeze(0),
+        translation: &t_prev.unsqueeze(0),
+        current_twist: &twist_of(current.log()),
+        kabsch_delta: &twist_of(current.local(&kabsch_host)),
+    };
+    let update = gru.step(hidden, &pose_input(&observation)?)?;
+    *hidden = update.hidden;
+    let twist = update.twist.squeeze_dim(0);
+    let moved = tape.apply(Box::new(RetractOp::default()), &[&r, &t, &twist])?;
+    Ok(Some((moved[0].shallow_clone(), moved[1].shallow_clone())))
+}
+
+/// A pose tensor pair `(R [3,3], t [3])` on the host.
+pub fn to_se3(rotation: &Tensor, translation: &Tensor) -> Result<Se3, RegisterError> {
+    let r = Vec::<f64>::try_from(
+        rotation
+            .detach()
+            .to_kind(Kind::Double)
+            .contiguous()
+            .view([-1]),
+    )
+    .map_err(RegisterError::torch("rotation to host"))?;
+    let t = Vec::<f64>::try_from(
+        translation
+            .detach()
+            .to_kind(Kind::Double)
+            .contiguous()
+            .view([-1]),
+    )
+    .map_err(RegisterError::torch("translation to host"))?;
+    let rotation =
+        So3::from_matrix(Matrix3::from_row_slice(&r)).map_err(RegisterError::geometry("pose"))?;
+    Ok(Se3::new(rotation, Vector3::from_column_slice(&t)))
+}
+
+/// A host pose as `(R [3,3], t [3])` float tensors (no gradient).
+pub fn from_se3(pose: &Se3) -> (Tensor, Tensor) {
+    let m = pose.rotation.matrix();
+    let r: Vec<f32> = (0..3)
+        .flat_map(|a| (0..3).map(move |b| m[(a, b)] as f32))
+        .collect();
+    let t: Vec<f32> = pose.translation.iter().map(|v| *v as f32).collect();
+    (Tensor::from_slice(&r).view([3, 3]), Tensor::from_slice(&t))
+}

@@ -1,0 +1,87 @@
+//! Coarse matching (paper, Test Time, step 1): scores of the 1/4-resolution descriptors,
+//! Sinkhorn with slack, and the mutual best matches of the plan, which play the role of
+//! the anchors at test time.
+
+use anchorreg_matching::hard_match::mutual_best_augmented;
+use anchorreg_matching::similarity::similarity_scores;
+use anchorreg_matching::sinkhorn::{SinkhornOptions, SinkhornProblem, sinkhorn_into};
+use tch::{Kind, Tensor};
+
+use super::RegistrarConfig;
+use crate::RegisterError;
+use crate::pipeline::clip::PointGrid;
+
+/// Stopping tolerance of the coarse Sinkhorn (relative row-marginal violation); the plan
+/// is computed in `f32`, whose rounding allows no tighter test.
+pub const COARSE_TOLERANCE: f64 = 1e-5;
+
+/// The coarse matching's `m x n` buffers (67 MB each at 256 x 256 input), kept between
+/// registrations so that their pages are not faulted in again for every pair.
+#[derive(Debug, Default)]
+pub(super) struct CoarseScratch {
+    scores: Vec<f32>,
+    plan: Vec<f32>,
+}
+
+/// Coarse matching of the two frames: scores `<f_i, f_j> / tau` of the unit descriptors,
+/// Sinkhorn with slack (fast path, `f32`), mutual best matches of the inner block with
+/// plan mass at least `match_threshold` and depth in both cells, strongest first, at most
+/// `max_matches`. Returns `(cell in i, cell in j, plan mass)`.
+pub(super) fn coarse_matches(
+    scratch: &mut CoarseScratch,
+    descriptors: &Tensor,
+    temperature: f64,
+    dustbin: f64,
+    qi: &PointGrid,
+    qj: &PointGrid,
+    cfg: &RegistrarConfig,
+) -> Result<Vec<(usize, usize, f64)>, RegisterError> {
+    let size = descriptors.size();
+    let (d, cells) = (size[1], size[2] * size[3]);
+    // Only the descriptors (2 x D x cells) cross to the host; the m x n scores are written
+    // straight into the buffer the Sinkhorn reads.
+    let host = Vec::<f32>::try_from(
+        descriptors
+            .to_device(tch::Device::Cpu)
+            .to_kind(Kind::Float)
+            .contiguous()
+            .view([-1]),
+    )
+    .map_err(RegisterError::torch("coarse descriptors to host"))?;
+    let cells = usize::try_from(cells).unwrap_or(0);
+    let d = usize::try_from(d).unwrap_or(0);
+    let (frame_i, frame_j) = host.split_at(d * cells);
+    let scores = &mut scratch.scores;
+    similarity_scores(
+        frame_i,
+        frame_j,
+        d,
+        cells,
+        cells,
+        (1.0 / temperature) as f32,
+        scores,
+    )
+    .map_err(RegisterError::matching("coarse scores"))?;
+    let (m, n) = (qi.points.len(), qj.points.len());
+    if (m, n) != (cells, cells) {
+        return Err(RegisterError::Data {
+            reason: format!("coarse grids of {m} and {n} cells for descriptor maps of {cells}"),
+        });
+    }
+    let problem = SinkhornProblem::new(scores, m, n, dustbin as f32);
+    let plan = sinkhorn_into(
+        &problem,
+        &SinkhornOptions::to_tolerance(COARSE_TOLERANCE, cfg.coarse_iterations.max(1)),
+        std::mem::take(&mut scratch.plan),
+    )
+    .map_err(RegisterError::matching("coarse sinkhorn"))?;
+    let mut matches: Vec<(usize, usize, f64)> = mutual_best_augmented(&plan.plan, m, n, cfg.match_threshold)
+        .into_iter()
+        .filter(|&(r, s, _)| qi.valid[r] && qj.valid[s])
+        .collect();
+    scratch.plan = plan.plan;
+    matches.sort_by(|a, b| b.2.total_cmp(&a.2));
+    matches.truncate(cfg.max_matches);
+    Ok(matches)
+}
+
