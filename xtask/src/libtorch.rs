@@ -156,7 +156,8 @@ fn installed_version(root: &Path) -> Result<String> {
 fn install(venv: &Path) -> Result<()> {
     let partial = PathBuf::from(format!("{}.partial", venv.display()));
     eprintln!(
-        "Installing libtorch {TORCH_VERSION} (the PyPI wheel torch=={TORCH_VERSION}, about 5 GB) into {}",
+        "Installing libtorch {TORCH_VERSION} (the PyPI wheel torch=={TORCH_VERSION}, about 5 GB, \
+         about 4 minutes; once) into {}",
         venv.display()
     );
     let parent = venv.parent().context("cache directory has no parent")?;

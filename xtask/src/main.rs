@@ -42,15 +42,15 @@ enum Command {
         #[arg(last = true)]
         criterion_args: Vec<String>,
     },
-    /// Train a model (`anchorreg-train`, release build, libtorch set up first).
+    /// Train a model (`anchorreg train`, release build, libtorch set up first).
     Train {
-        /// Arguments of `anchorreg-train` (e.g. `--config configs/cpu.toml --out runs/cpu`).
+        /// Arguments of `anchorreg train` (e.g. `--config configs/cpu.toml --out runs/cpu`).
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
-    /// Evaluate registration on a sequence (`anchorreg-eval`, release build).
+    /// Evaluate registration on a sequence (`anchorreg eval`, release build).
     Eval {
-        /// Arguments of `anchorreg-eval` (e.g. `--dataset DIR --gap 20 --sliding`).
+        /// Arguments of `anchorreg eval` (e.g. `--dataset DIR --gap 20 --sliding`).
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
@@ -61,23 +61,23 @@ enum Command {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
-    /// Train and evaluate the paper's ablation and baseline variants (`anchorreg-ablate`,
+    /// Train and evaluate the paper's ablation and baseline variants (`anchorreg ablate`,
     /// release build): the table in `runs/ablate/ablation.md`.
     Ablate {
-        /// Arguments of `anchorreg-ablate` (e.g. `--steps 150 --variants ours,ours-gc`).
+        /// Arguments of `anchorreg ablate` (e.g. `--steps 150 --variants ours,ours-gc`).
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
     /// Render a small scene, register it with the default model beside SyncMatch and the
-    /// identity, write a PLY and a PNG (`anchorreg-demo`, release build).
+    /// identity, write a PLY and a PNG (`anchorreg demo`, release build).
     Demo {
-        /// Arguments of `anchorreg-demo` (e.g. `--out out/demo`).
+        /// Arguments of `anchorreg demo` (e.g. `--out out/demo`).
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
     /// Render synthetic RGB-D scenes in the 3DMatch layout.
     Render {
-        /// Arguments of `anchorreg-render` (e.g. `--scenes 4 --frames 100 --out DIR`).
+        /// Arguments of `anchorreg render` (e.g. `--scenes 4 --frames 100 --out DIR`).
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
@@ -108,13 +108,18 @@ fn main() -> Result<()> {
             which,
             criterion_args,
         } => tasks::bench(&which, &criterion_args),
-        Command::Render { args } => tasks::render(&args),
-        Command::Eval { args } => tasks::run_trainer_binary("anchorreg-eval", &args),
-        Command::Register { args } => tasks::register(&args),
-        Command::Train { args } => tasks::run_trainer_binary("anchorreg-train", &args),
-        Command::Ablate { args } => tasks::run_trainer_binary("anchorreg-ablate", &args),
-        Command::Demo { args } => tasks::run_trainer_binary("anchorreg-demo", &args),
+        Command::Render { args } => tasks::run_cli(&subcommand("render", args)),
+        Command::Eval { args } => tasks::run_cli(&subcommand("eval", args)),
+        Command::Register { args } => tasks::run_cli(&subcommand("register", args)),
+        Command::Train { args } => tasks::run_cli(&subcommand("train", args)),
+        Command::Ablate { args } => tasks::run_cli(&subcommand("ablate", args)),
+        Command::Demo { args } => tasks::run_cli(&subcommand("demo", args)),
     }
+}
+
+/// `anchorreg NAME ARGS...`.
+fn subcommand(name: &str, args: Vec<String>) -> Vec<String> {
+    std::iter::once(name.to_string()).chain(args).collect()
 }
 
 fn shell_quote(value: &str) -> String {

@@ -71,6 +71,12 @@ pub fn test(with_lint: bool) -> Result<()> {
         lint_with(&torch)?;
     }
     let mut test = cargo_with_torch(&torch);
+    if !workspace_root().join("target/debug").is_dir() {
+        eprintln!(
+            "==> the first build of the tests takes about 10 minutes on 2 cores (cargo shows \
+             its progress below)"
+        );
+    }
     test.args(["test", "--workspace"]);
     run(test, "cargo test --workspace")
 }
@@ -119,12 +125,13 @@ pub fn bench(which: &str, criterion_args: &[String]) -> Result<()> {
 }
 
 /// `cargo xtask bench register`: seconds per pair of the test-time path (release build of
-/// `anchorreg-register-bench speed`) beside the SIFT + RANSAC peer (`data-scripts/peers`)
-/// on the same pairs (SUN3D fragment, sliding pairs at gap 20), at 128 and 256, each size
-/// the peer then ours, with the ratio; `extra` goes to `speed` (e.g. `--max-pairs 10`).
+/// `anchorreg bench-register speed`) beside the SIFT + RANSAC peer (`data-scripts/peers`)
+/// on the same pairs (the repository's SUN3D sample, sliding pairs at gap 20), at 128 and
+/// 256, each size the peer then ours, with the ratio; `extra` goes to `speed` (e.g.
+/// `--max-pairs 10`).
 fn bench_register(extra: &[String]) -> Result<()> {
     let torch = Libtorch::ensure()?;
-    let dataset = "../shared/data/sun3d-office-fragment";
+    let dataset = "data/samples/sun3d-office-fragment";
     for size in ["128", "256"] {
         let out = format!("out/bench-register/sift-{size}");
         let mut peer = Command::new("data-scripts/peers/run.sh");
@@ -141,17 +148,8 @@ fn bench_register(extra: &[String]) -> Result<()> {
             &out,
         ]);
         run(peer, &format!("SIFT + RANSAC peer at {size}"))?;
-        let mut ours = cargo_with_torch(&torch);
-        registration_threads(&mut ours);
-        ours.env("RAYON_NUM_THREADS", "2").args([
-            "run",
-            "--release",
-            "--quiet",
-            "-p",
-            "anchorreg-trainer",
-            "--bin",
-            "anchorreg-register-bench",
-            "--",
+        let mut args: Vec<String> = [
+            "bench-register",
             "speed",
             "--dataset",
             dataset,
@@ -163,37 +161,18 @@ fn bench_register(extra: &[String]) -> Result<()> {
             &format!("{out}/summary.json"),
             "--out",
             &format!("out/bench-register/ours-{size}.json"),
-        ]);
-        ours.args(extra);
-        run(ours, &format!("anchorreg-register-bench speed at {size}"))?;
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .collect();
+        args.extend_from_slice(extra);
+        run_cli_with(&torch, &args, &[("RAYON_NUM_THREADS", "2")])?;
     }
     Ok(())
 }
 
-/// Renders synthetic scenes with the release build of `anchorreg-render`.
-pub fn render(args: &[String]) -> Result<()> {
-    let mut command = cargo();
-    command.args([
-        "run",
-        "--release",
-        "--quiet",
-        "-p",
-        "anchorreg-rgbd",
-        "--bin",
-        "anchorreg-render",
-        "--",
-    ]);
-    command.args(args);
-    run(command, "anchorreg-render")
-}
-
-/// The trainer's binaries that only register frames (nothing is trained).
-const REGISTRATION_BINARIES: &[&str] = &[
-    "anchorreg",
-    "anchorreg-eval",
-    "anchorreg-demo",
-    "anchorreg-register-bench",
-];
+/// The subcommands of `anchorreg` that only register frames (nothing is trained).
+const REGISTRATION_COMMANDS: &[&str] = &["register", "eval", "demo", "bench-register"];
 
 /// libtorch threads for registration: every core, with OpenMP's passive waiting, unless the
 /// user set `OMP_NUM_THREADS` or `OMP_WAIT_POLICY`. Passive waiting removes the barrier
@@ -210,30 +189,37 @@ fn registration_threads(command: &mut Command) {
     }
 }
 
-/// Runs a binary of the trainer crate (release build) with the libtorch environment.
-pub fn run_trainer_binary(binary: &str, args: &[String]) -> Result<()> {
+/// Runs `anchorreg ARGS` (the CLI crate's release build) with the libtorch environment;
+/// `args[0]` is the subcommand.
+pub fn run_cli(args: &[String]) -> Result<()> {
     let torch = Libtorch::ensure()?;
-    let mut command = cargo_with_torch(&torch);
-    if REGISTRATION_BINARIES.contains(&binary) {
-        registration_threads(&mut command);
-    }
-    command.args([
-        "run",
-        "--release",
-        "--quiet",
-        "-p",
-        "anchorreg-trainer",
-        "--bin",
-        binary,
-        "--",
-    ]);
-    command.args(args);
-    run(command, binary)
+    run_cli_with(&torch, args, &[])
 }
 
-/// `anchorreg register ARGS` (release build) with the libtorch environment.
-pub fn register(args: &[String]) -> Result<()> {
-    let mut full = vec!["register".to_string()];
-    full.extend_from_slice(args);
-    run_trainer_binary("anchorreg", &full)
+fn run_cli_with(torch: &Libtorch, args: &[String], env: &[(&str, &str)]) -> Result<()> {
+    let mut command = cargo_with_torch(torch);
+    if args
+        .first()
+        .is_some_and(|c| REGISTRATION_COMMANDS.contains(&c.as_str()))
+    {
+        registration_threads(&mut command);
+    }
+    command.envs(env.iter().copied());
+    announce_release_build();
+    // cargo's own progress stays visible: the first release build takes minutes.
+    command.args(["run", "--release", "-p", "anchorreg-cli", "--bin", "anchorreg", "--"]);
+    command.args(args);
+    let what = format!("anchorreg {}", args.join(" "));
+    run(command, &what)
+}
+
+/// Says what the first release build costs, once per workspace (a marker under target/).
+fn announce_release_build() {
+    let marker = workspace_root().join("target/release/anchorreg");
+    if !marker.is_file() {
+        eprintln!(
+            "==> building the release binaries first (about 10 minutes on 2 cores the first \
+             time; cargo shows its progress below)"
+        );
+    }
 }

@@ -113,3 +113,60 @@ fn the_documents_every_engineer_updates_exist() {
         assert!(text.len() > 200, "{doc} is missing or nearly empty");
     }
 }
+
+/// The only files that may name data outside the repository (`../shared/data`): the
+/// helper that resolves optional larger data and skips cleanly without it, and the
+/// renderer's refusal to take real evaluation frames as textures.
+const OPTIONAL_DATA_PATH_FILES: &[&str] = &["crates/rgbd/src/samples.rs", "crates/cli/src/render.rs"];
+
+fn tracked_text_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if name == "target" || name.starts_with('.') || name == "samples" || name == "out" {
+            continue;
+        }
+        if path.is_dir() {
+            tracked_text_files(&path, out);
+        } else if ["rs", "toml", "sh", "py", "md"]
+            .iter()
+            .any(|e| path.extension().is_some_and(|x| x == *e))
+        {
+            out.push(path);
+        }
+    }
+}
+
+#[test]
+fn nothing_but_the_optional_steps_reads_data_outside_the_repository() {
+    let root = root();
+    let mut files = Vec::new();
+    for dir in ["crates", "xtask", "tests", "data-scripts", "docs", "configs"] {
+        tracked_text_files(&root.join(dir), &mut files);
+    }
+    files.push(root.join("README.md"));
+    let this_file = root.join("xtask/tests/tidy.rs");
+    let mut offenders = Vec::new();
+    for file in files {
+        let relative = file.strip_prefix(&root).unwrap().to_string_lossy().into_owned();
+        if file == this_file || OPTIONAL_DATA_PATH_FILES.contains(&relative.as_str()) {
+            continue;
+        }
+        let text = fs::read_to_string(&file).unwrap_or_default();
+        for (k, line) in text.lines().enumerate() {
+            if line.contains("../shared") || line.contains("shared/data") {
+                offenders.push(format!("{relative}:{}: {}", k + 1, line.trim()));
+            }
+        }
+    }
+    assert!(
+        offenders.is_empty(),
+        "data paths outside the repository (use anchorreg_rgbd::samples, or add an optional \
+         step to OPTIONAL_DATA_PATH_FILES):\n{}",
+        offenders.join("\n")
+    );
+}

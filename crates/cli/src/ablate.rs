@@ -50,7 +50,7 @@ pub struct Args {
     heldout_peers: Vec<PathBuf>,
     /// A real sequence evaluated with sliding pairs (k, k + gap) beside the held-out set,
     /// where the directory exists.
-    #[arg(long, default_value = "../shared/data/sun3d-office-fragment")]
+    #[arg(long, default_value = "data/samples/sun3d-office-fragment")]
     sun3d: PathBuf,
     /// Leave the real sequence out.
     #[arg(long)]

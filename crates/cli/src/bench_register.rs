@@ -57,7 +57,7 @@ enum Command {
 #[derive(Args, Clone)]
 struct Common {
     /// A 3DMatch/SUN3D-layout sequence directory.
-    #[arg(long, default_value = "../shared/data/sun3d-office-fragment")]
+    #[arg(long, default_value = "data/samples/sun3d-office-fragment")]
     dataset: PathBuf,
     /// Frames between the two frames of a sliding pair.
     #[arg(long, default_value_t = 20)]

@@ -69,14 +69,20 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     }
 }
 
-/// Whether `dir` lies inside a `shared/data` directory (the real test fixtures).
+/// Whether `dir` lies inside the real evaluation frames: the repository's samples
+/// (`data/samples`) or a `shared/data` directory beside the checkout.
 fn is_shared_test_data(dir: &std::path::Path) -> bool {
     let path = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
     let parts: Vec<_> = path
         .components()
         .map(|c| c.as_os_str().to_owned())
         .collect();
-    parts.windows(2).any(|w| w[0] == "shared" && w[1] == "data")
+    let samples = anchorreg_rgbd::samples::samples_root();
+    let samples = samples.canonicalize().unwrap_or(samples);
+    path.starts_with(&samples)
+        || parts.windows(2).any(|w| {
+            (w[0] == "shared" && w[1] == "data") || (w[0] == "data" && w[1] == "samples")
+        })
 }
 
 pub fn run(args: Args) -> Result<()> {

@@ -110,18 +110,6 @@ fn temporary_sibling(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.{}.tmp{ext}", std::process::id()))
 }
 
-/// Writes `bytes` to `path` through a temporary file and a rename.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = temporary_sibling(path);
-    std::fs::write(&tmp, bytes).map_err(io_error(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(|source| {
-        let _ = std::fs::remove_file(&tmp);
-        NetworkError::Io {
-            path: path.to_path_buf(),
-            source,
-        }
-    })
-}
 
 /// Reads and checks a checkpoint's metadata file (`checkpoint` is the `.safetensors` path).
 pub fn read_metadata(checkpoint: &Path) -> Result<CheckpointMetadata> {
@@ -213,7 +201,13 @@ impl FeatureNetwork {
                 path: meta_path.clone(),
                 source,
             })?;
-        write_atomic(&meta_path, text.as_bytes())
+        anchorreg_rgbd::writer::write_atomic(&meta_path, text.as_bytes()).map_err(|e| match e {
+            anchorreg_rgbd::RgbdError::Io { path, source } => NetworkError::Io { path, source },
+            other => NetworkError::Io {
+                path: meta_path.clone(),
+                source: std::io::Error::other(other.to_string()),
+            },
+        })
     }
 
     /// Rebuilds the network a checkpoint was written by (configuration from its metadata) on

@@ -43,3 +43,8 @@ pub mod registrar;
 
 pub use error::RegisterError;
 pub use registrar::{Correspondence, Registrar, RegistrarConfig, Registration, RegistrationTimes};
+
+/// The README's Rust examples, compiled and run as doc tests of this crate.
+#[cfg(doctest)]
+#[doc = include_str!("../../../README.md")]
+pub struct ReadmeExamples;

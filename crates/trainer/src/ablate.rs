@@ -37,7 +37,9 @@ use crate::eval::{
     self, EvalSummary, PairRecord, evaluate_pair, load_model, merge_summaries, summarize_records,
 };
 use anchorreg::registrar::{Registrar, RegistrarConfig};
-use crate::train::checkpoint::{self, write_atomic};
+use anchorreg_rgbd::writer::write_atomic;
+
+use crate::train::checkpoint;
 use anchorreg_rgbd::loaders::discover::open_dataset;
 use crate::progress::{NoProgress, Progress};
 use crate::train::log::read_steps;

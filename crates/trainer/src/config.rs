@@ -186,6 +186,25 @@ impl TrainConfig {
         }
     }
 
+    /// The CPU preset shrunk until a step takes well under a second in the dev profile,
+    /// every component still on, for smoke tests and examples: 3 views of 64x64 from 2
+    /// in-memory scenes of 20 frames, 2 inner iterations, at most 12 anchors.
+    pub fn tiny() -> Self {
+        let mut config = Self::cpu();
+        config.data.image_size = 64;
+        config.data.views = 3;
+        config.data.frame_gap = 8;
+        config.data.synthetic_scenes = 2;
+        config.data.synthetic_frames = 20;
+        config.data.synthetic_dir = "/nonexistent/anchorreg-test-synthetic".into();
+        config.pipeline.inner_iterations = 2;
+        config.pipeline.coarse_sinkhorn_iterations = 20;
+        config.pipeline.fine_sinkhorn_iterations = 10;
+        config.pipeline.max_anchors = 12;
+        config.pipeline.universe_size = 32;
+        config
+    }
+
     /// A preset that trains on 2 CPU cores within an hour, with every component still
     /// active: 3 views at 128x128, one outer and 4 inner iterations, fewer Sinkhorn
     /// iterations, the stochastic cycle loss.

@@ -65,23 +65,10 @@ impl Canvas {
         }
     }
 
-    /// A one-pixel line from `a` to `b` (sub-pixel ends rounded), by uniform steps
-    /// along the longer axis.
+    /// A one-pixel line from `a` to `b` ([`line_pixels`]).
     pub fn line(&mut self, a: [f64; 2], b: [f64; 2], color: [u8; 3]) {
-        if !(a.iter().chain(&b).all(|v| v.is_finite())) {
-            return;
-        }
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        // Bounded so a wild coordinate cannot make the loop long.
-        let steps = dx.abs().max(dy.abs()).ceil().min(1e5) as usize;
-        for s in 0..=steps {
-            let t = if steps == 0 {
-                0.0
-            } else {
-                s as f64 / steps as f64
-            };
-            let (x, y) = (a[0] + t * dx, a[1] + t * dy);
-            self.put(x.round() as i64, y.round() as i64, color);
+        for (x, y) in line_pixels(a, b) {
+            self.put(x, y, color);
         }
     }
 
@@ -175,6 +162,28 @@ pub fn matches_image_scaled(
         canvas.dot(b, scale as i64, color);
     }
     canvas
+}
+
+/// The pixels of a one-pixel line from `a` to `b` (sub-pixel ends rounded), by uniform
+/// steps along the longer axis; none where an end is not finite. At most 100001 pixels,
+/// so a wild coordinate cannot make the loop long.
+pub fn line_pixels(a: [f64; 2], b: [f64; 2]) -> impl Iterator<Item = (i64, i64)> {
+    let finite = a.iter().chain(&b).all(|v| v.is_finite());
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let steps = if finite {
+        dx.abs().max(dy.abs()).ceil().min(1e5) as usize
+    } else {
+        0
+    };
+    (0..=steps).filter(move |_| finite).map(move |s| {
+        let t = if steps == 0 {
+            0.0
+        } else {
+            s as f64 / steps as f64
+        };
+        let (x, y) = (a[0] + t * dx, a[1] + t * dy);
+        (x.round() as i64, y.round() as i64)
+    })
 }
 
 /// PNG bytes of a canvas; `path` names the file in errors.

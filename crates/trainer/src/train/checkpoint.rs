@@ -19,6 +19,8 @@ use anchorreg_network::FeatureNetwork;
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
+use anchorreg_rgbd::writer::write_atomic;
+
 use crate::adam::Adam;
 use crate::config::TrainConfig;
 use crate::{TrainerError, adam};
@@ -42,22 +44,6 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainerError + '_ {
     }
 }
 
-/// Writes `bytes` to `path` through a temporary sibling and a rename.
-pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainerError> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        TrainerError::Io {
-            path: path.to_path_buf(),
-            source: e,
-        }
-    })
-}
 
 /// The name of the first variable holding a NaN or infinity, if any.
 pub fn first_non_finite(variables: &[(String, Tensor)]) -> Option<String> {

@@ -104,7 +104,7 @@ impl JsonLines {
                     kept.push('\n');
                 }
             }
-            super::checkpoint::write_atomic(path, kept.as_bytes())?;
+            anchorreg_rgbd::writer::write_atomic(path, kept.as_bytes())?;
         }
         let file = OpenOptions::new()
             .create(true)

@@ -15,6 +15,8 @@ use std::path::Path;
 use image::{Rgb, RgbImage};
 
 use super::log::StepRecord;
+use anchorreg::export::matches::line_pixels;
+
 use crate::TrainerError;
 
 const WIDTH: u32 = 960;
@@ -33,25 +35,10 @@ fn put(img: &mut RgbImage, x: i64, y: i64, c: [u8; 3]) {
     }
 }
 
-/// Bresenham's line from `(x0, y0)` to `(x1, y1)`.
+/// A one-pixel line from `(x0, y0)` to `(x1, y1)`.
 fn line(img: &mut RgbImage, (x0, y0): (i64, i64), (x1, y1): (i64, i64), c: [u8; 3]) {
-    let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
-    let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
-    let (mut x, mut y, mut err) = (x0, y0, dx + dy);
-    loop {
+    for (x, y) in line_pixels([x0 as f64, y0 as f64], [x1 as f64, y1 as f64]) {
         put(img, x, y, c);
-        if x == x1 && y == y1 {
-            break;
-        }
-        let e2 = 2 * err;
-        if e2 >= dy {
-            err += dy;
-            x += sx;
-        }
-        if e2 <= dx {
-            err += dx;
-            y += sy;
-        }
     }
 }
 
@@ -454,7 +441,7 @@ fn write_png(img: &RgbImage, path: &Path) -> Result<(), TrainerError> {
     .map_err(|e| TrainerError::Data {
         reason: format!("encoding {}: {e}", path.display()),
     })?;
-    super::checkpoint::write_atomic(path, &bytes)
+    Ok(anchorreg_rgbd::writer::write_atomic(path, &bytes)?)
 }
 
 /// Writes `charts` ([`render_charts`]) to `path` as a PNG, atomically.

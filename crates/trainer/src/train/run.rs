@@ -19,7 +19,9 @@ use std::time::Instant;
 
 use tch::Device;
 
-use super::checkpoint::{self, write_atomic};
+use anchorreg_rgbd::writer::write_atomic;
+
+use super::checkpoint;
 use super::data::{ClipSource, validation_clips};
 use super::log::{JsonLines, StepRecord, read_steps};
 use super::plot::write_loss_plot;

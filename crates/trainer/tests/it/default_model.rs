@@ -5,19 +5,20 @@
 //! The measured numbers these tests pin (with a small margin) are in `docs/results.md`,
 //! section "Default model", beside the goals of the issue.
 
-use std::path::Path;
+use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use anchorreg_geometry::Se3;
-use anchorreg_geometry::metrics::pose_error;
+use anchorreg_geometry::metrics::{median, pose_error};
 use anchorreg_network::FeatureNetwork;
 use anchorreg_rgbd::RgbdFrame;
 use anchorreg_rgbd::loaders::threedmatch;
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence, scene_seed};
 use anchorreg_rgbd::sampling::{sliding_pairs, urr_test_pairs};
-use anchorreg_trainer::TrainerError;
-use anchorreg_trainer::default_model;
-use anchorreg_trainer::register::{Registrar, RegistrarConfig, Registration};
+use anchorreg::RegisterError;
+use anchorreg_rgbd::samples::{SUN3D_OFFICE_FRAGMENT, sample_dir};
+use anchorreg::default_model;
+use anchorreg::registrar::{Registrar, RegistrarConfig, Registration};
 
 /// Base seed of the held-out scenes: scene `k` has seed `scene_seed(HELD_OUT_SEED, k)`,
 /// as `anchorreg-render --seed 7007` writes them (the training scenes derive from the
@@ -28,11 +29,8 @@ const HELD_OUT_SCENES: u64 = 10;
 const HELD_OUT_FRAMES: usize = 101;
 const GAP: usize = 20;
 
-fn sun3d_dir() -> &'static Path {
-    Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/data/sun3d-office-fragment"
-    ))
+fn sun3d_dir() -> PathBuf {
+    sample_dir(SUN3D_OFFICE_FRAGMENT)
 }
 
 fn registrar() -> Registrar {
@@ -81,7 +79,7 @@ impl Outcome {
 
 fn register(registrar: &Registrar, pair: &Pair) -> (Registration, Outcome) {
     let r = registrar.register(&pair.source, &pair.target).unwrap();
-    let estimate = r.t_ij.to_se3().unwrap();
+    let estimate = r.t_ij;
     let error = pair.truth.map(|truth| {
         let e = pose_error(&estimate, &truth).unwrap();
         (e.rotation_deg, e.translation_cm)
@@ -96,7 +94,7 @@ fn outcomes(registrar: &Registrar, pairs: &[Pair]) -> Vec<Outcome> {
 
 /// A held-out scene rendered at twice the network input, as the training clips are.
 fn held_out_scene(index: u64) -> SyntheticSequence {
-    let size = 2 * default_model::train_config().unwrap().data.image_size;
+    let size = 2 * anchorreg_trainer::default_model::train_config().unwrap().data.image_size;
     let settings = RenderSettings::square(size).unwrap();
     SyntheticSequence::generate(
         scene_seed(HELD_OUT_SEED, index),
@@ -150,19 +148,9 @@ fn auroc(scores: &[f64], positive: &[bool]) -> Option<f64> {
     (pairs > 0.0).then(|| wins / pairs)
 }
 
-fn median(values: &mut [f64]) -> f64 {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    if n % 2 == 1 {
-        values[n / 2]
-    } else {
-        0.5 * (values[n / 2 - 1] + values[n / 2])
-    }
-}
-
 fn medians(outcomes: &[Outcome]) -> (f64, f64) {
-    let (mut r, mut t): (Vec<f64>, Vec<f64>) = outcomes.iter().filter_map(|o| o.error).unzip();
-    (median(&mut r), median(&mut t))
+    let (r, t): (Vec<f64>, Vec<f64>) = outcomes.iter().filter_map(|o| o.error).unzip();
+    (median(&r), median(&t))
 }
 
 /// Every number of a registration's JSON form; a non-finite float serializes as `null`,
@@ -216,7 +204,7 @@ mod held_out_rendered {
 
     #[test]
     fn held_out_scenes_are_not_training_scenes() {
-        let config = default_model::train_config().unwrap();
+        let config = anchorreg_trainer::default_model::train_config().unwrap();
         let training: Vec<u64> = (0..config.data.synthetic_scenes as u64)
             .map(|i| scene_seed(config.optim.seed, i))
             .collect();
@@ -289,7 +277,7 @@ mod sun3d {
     /// with a small margin.
     #[test]
     fn the_default_model_beats_the_identity_and_the_untrained_network() {
-        let sequence = threedmatch::open(sun3d_dir()).unwrap();
+        let sequence = threedmatch::open(&sun3d_dir()).unwrap();
         let pairs: Vec<Pair> = sliding_pairs(sequence.len(), GAP)
             .unwrap()
             .into_iter()
@@ -345,7 +333,7 @@ mod degenerate_input {
         assert!(values.iter().all(|v| v.is_finite()), "{values:?}");
         assert!((0.0..=1.0).contains(&r.confidence));
         assert!((0.0..=1.0).contains(&r.inlier_fraction));
-        r.t_ij.to_se3().unwrap();
+        assert!(r.t_ij.to_matrix4().iter().all(|v| v.is_finite()));
     }
 
     #[test]
@@ -353,7 +341,7 @@ mod degenerate_input {
         let (source, mut target) = rendered_pair();
         target.depth.iter_mut().for_each(|d| *d = 0.0);
         match registrar().register(&source, &target) {
-            Err(TrainerError::Data { reason }) => {
+            Err(RegisterError::Data { reason }) => {
                 assert!(reason.contains("no valid depth"), "{reason}");
                 assert!(reason.contains(&target.name), "{reason}");
             }
@@ -367,7 +355,7 @@ mod degenerate_input {
         source.depth.iter_mut().for_each(|d| *d = f32::NAN);
         assert!(matches!(
             registrar().register(&source, &target),
-            Err(TrainerError::Data { .. })
+            Err(RegisterError::Data { .. })
         ));
         let (mut source, target) = rendered_pair();
         for (k, d) in source.depth.iter_mut().enumerate() {

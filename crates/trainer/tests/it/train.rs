@@ -1,30 +1,19 @@
 //! The training loop on tiny rendered clips: the loss falls, a resumed run takes the same
-//! next step, non-finite steps are skipped and never checkpointed, runs stop on request,
-//! and the binary trains end to end.
-
-mod common;
+//! next step, non-finite steps are skipped and never checkpointed, and runs stop on
+//! request.
 
 use std::path::{Path, PathBuf};
 
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
-use anchorreg_trainer::pipeline::clip::PreparedClip;
+use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg_trainer::pipeline::forward;
 use anchorreg_trainer::train::checkpoint;
-use anchorreg_trainer::train::log::read_steps;
 use anchorreg_trainer::train::{ClipSource, TrainRunOptions, Trainer, run};
-use anchorreg_trainer::{Tape, TrainConfig, TrainerError};
+use anchorreg::bridge::Tape;
+use anchorreg_trainer::{TrainConfig, TrainerError};
 use tch::{Device, Tensor};
 
-/// libtorch's random generator is global and the tests of this file run on several threads:
-/// every test holds this lock, so a seeded step (or network) draws only its own numbers and
-/// a resumed run can be compared with an uninterrupted one bit for bit.
-static GENERATOR: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn lock_generator() -> std::sync::MutexGuard<'static, ()> {
-    GENERATOR
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner)
-}
+use crate::common::{self, lock_generator};
 
 fn tiny_config() -> TrainConfig {
     let mut config = common::tiny_config();
@@ -282,72 +271,5 @@ mod runs {
         let err = run(&config, &dir, &options).unwrap_err().to_string();
         assert!(err.contains("resume"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    fn train(args: &[&str]) -> std::process::Output {
-        std::process::Command::new(env!("CARGO_BIN_EXE_anchorreg-train"))
-            .args(args)
-            .output()
-            .unwrap()
-    }
-
-    #[test]
-    fn the_binary_trains_two_steps_and_resumes() {
-        let _generator = lock_generator();
-        let dir = scratch("binary");
-        let config_path = dir.join("tiny.toml");
-        std::fs::write(&config_path, tiny_config().to_toml()).unwrap();
-        let out = dir.join("run");
-        let (c, o) = (config_path.to_str().unwrap(), out.to_str().unwrap());
-        let common = [
-            "--config",
-            c,
-            "--out",
-            o,
-            "--validation-clips",
-            "2",
-            "--no-progress",
-        ];
-        let first = train(&[&common[..], &["--steps", "2"]].concat());
-        assert!(
-            first.status.success(),
-            "{}",
-            String::from_utf8_lossy(&first.stderr)
-        );
-        let steps = read_steps(&out.join("steps.jsonl")).unwrap();
-        assert_eq!(steps.iter().map(|r| r.step).collect::<Vec<_>>(), [0, 1]);
-        assert!(
-            steps
-                .iter()
-                .all(|r| r.loss.is_some() && r.seconds.total > 0.0)
-        );
-        let validation = std::fs::read_to_string(out.join("validation.jsonl")).unwrap();
-        // Step 0 (the untrained network) and after each of the two steps.
-        assert_eq!(validation.lines().count(), 3);
-        assert!(validation.starts_with("{\"step\":0,"));
-        assert!(validation.contains("rotation_median_deg"));
-        let plot = image::open(out.join("loss.png")).unwrap();
-        assert!(plot.width() > 100);
-        let latest = checkpoint::latest(&out).unwrap().unwrap();
-        assert!(latest.ends_with("step-00000002"));
-
-        let resumed = train(&[&common[..], &["--steps", "3", "--resume"]].concat());
-        assert!(
-            resumed.status.success(),
-            "{}",
-            String::from_utf8_lossy(&resumed.stderr)
-        );
-        let steps = read_steps(&out.join("steps.jsonl")).unwrap();
-        assert_eq!(steps.iter().map(|r| r.step).collect::<Vec<_>>(), [0, 1, 2]);
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
-    fn a_missing_config_file_is_a_clear_error() {
-        let _generator = lock_generator();
-        let output = train(&["--config", "/nonexistent/anchorreg.toml", "--out", "/tmp/x"]);
-        assert!(!output.status.success());
-        let stderr = String::from_utf8_lossy(&output.stderr);
-        assert!(stderr.contains("/nonexistent/anchorreg.toml"), "{stderr}");
     }
 }

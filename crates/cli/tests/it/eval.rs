@@ -1,4 +1,4 @@
-//! `anchorreg-eval` end to end on a tiny rendered set (the layout `anchorreg-render`
+//! `anchorreg eval` end to end on a tiny rendered set (the layout `anchorreg render`
 //! writes, several scenes): the training-time path of a SyncMatch checkpoint read from its
 //! run directory, merged summaries, and clear errors for a model of unknown configuration.
 
@@ -17,7 +17,8 @@ fn scratch(name: &str) -> PathBuf {
 }
 
 fn eval(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_anchorreg-eval"))
+    std::process::Command::new(env!("CARGO_BIN_EXE_anchorreg"))
+        .arg("eval")
         .args(args)
         .output()
         .unwrap()

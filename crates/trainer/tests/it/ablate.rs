@@ -2,11 +2,10 @@
 //! SyncMatch baseline) train two steps each at 64x64, are evaluated on a rendered held-out
 //! set, and a second run resumes without training or evaluating again.
 
-mod common;
 
 use std::path::PathBuf;
 
-use common::tiny_config;
+use crate::common::tiny_config;
 
 use anchorreg_trainer::ablate::{AblationOptions, HeldoutSpec, run_ablation, variant};
 use anchorreg_trainer::train::log::read_steps;
@@ -20,6 +19,7 @@ fn scratch(name: &str) -> PathBuf {
 
 #[test]
 fn two_variants_train_evaluate_and_resume() {
+    let _generator = crate::common::lock_generator();
     let out = scratch("e2e");
     let missing = out.join("no-such-peers/summary.json");
     let options = AblationOptions {
@@ -38,7 +38,6 @@ fn two_variants_train_evaluate_and_resume() {
         heldout_references: vec![missing.clone()],
         extra: Vec::new(),
         test_time: true,
-        progress: false,
         device: tch::Device::Cpu,
     };
     let report = run_ablation(&options).unwrap();

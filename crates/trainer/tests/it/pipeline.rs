@@ -1,19 +1,19 @@
 //! One forward and backward pass of the paper's method on a rendered clip.
 
-mod common;
 
 use anchorreg_network::{FeatureNetwork, NetworkConfig};
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
-use anchorreg_trainer::pipeline::clip::PreparedClip;
+use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg_trainer::pipeline::forward;
-use anchorreg_trainer::{Tape, TrainConfig};
-use common::rendered_clip;
+use anchorreg::bridge::Tape;
+use anchorreg_trainer::TrainConfig;
+use crate::common::rendered_clip;
 use tch::{Device, Kind, Tensor};
 
 /// The shared tiny configuration with frames 10 apart and no anchor warm-up, so that every
 /// step runs the whole pipeline.
 fn tiny_config() -> TrainConfig {
-    let mut config = common::tiny_config();
+    let mut config = crate::common::tiny_config();
     config.data.frame_gap = 10;
     config.pipeline.anchor_warmup_steps = 0;
     config
@@ -25,6 +25,7 @@ fn network(config: &NetworkConfig) -> FeatureNetwork {
 
 #[test]
 fn one_step_gives_gradients_to_the_gru_the_attention_and_every_learned_scalar() {
+    let _generator = crate::common::lock_generator();
     let config = tiny_config();
     let clip = rendered_clip(&config);
     let net = network(&NetworkConfig::default());
@@ -63,6 +64,7 @@ fn one_step_gives_gradients_to_the_gru_the_attention_and_every_learned_scalar() 
 
 #[test]
 fn switching_off_a_component_changes_the_computation() {
+    let _generator = crate::common::lock_generator();
     let config = tiny_config();
     let clip = rendered_clip(&config);
     let net = network(&NetworkConfig::default());
@@ -94,11 +96,12 @@ fn switching_off_a_component_changes_the_computation() {
 /// with the rendered motion far better than the identity pose does.
 #[test]
 fn the_synchronized_poses_of_rendered_clips_are_consistent_and_close_to_the_truth() {
+    let _generator = crate::common::lock_generator();
     use anchorreg_geometry::Se3;
     use anchorreg_geometry::metrics::pose_error;
 
     let config = anchorreg_trainer::default_model::train_config().unwrap();
-    let net = anchorreg_trainer::default_model::network().unwrap();
+    let net = anchorreg::default_model::network().unwrap();
     // Rendered at twice the network's input size, as the training clips are.
     let render_size = 2 * config.data.image_size;
     let settings = RenderSettings::square(render_size).unwrap();

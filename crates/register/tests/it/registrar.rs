@@ -3,8 +3,8 @@
 use anchorreg_network::{FeatureNetwork, NetworkConfig};
 use anchorreg_rgbd::RgbdFrame;
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
-use anchorreg_trainer::TrainerError;
-use anchorreg_trainer::register::{Registrar, RegistrarConfig};
+use anchorreg::RegisterError;
+use anchorreg::{Registrar, RegistrarConfig};
 
 fn frames() -> (RgbdFrame, RgbdFrame) {
     let settings = RenderSettings::square(128).unwrap();
@@ -23,7 +23,7 @@ fn registrar() -> Registrar {
 fn a_rendered_pair_gives_a_finite_pose_and_consistent_correspondences() {
     let (source, target) = frames();
     let result = registrar().register(&source, &target).unwrap();
-    let pose = result.t_ij.to_se3().unwrap();
+    let pose = result.t_ij;
     assert!(pose.translation.iter().all(|v| v.is_finite()));
     assert!((0.0..=1.0).contains(&result.confidence));
     assert!(!result.correspondences.is_empty());
@@ -44,7 +44,7 @@ fn a_rendered_pair_gives_a_finite_pose_and_consistent_correspondences() {
 fn registering_a_frame_to_itself_recovers_the_identity() {
     let (source, _) = frames();
     let result = registrar().register(&source, &source).unwrap();
-    let pose = result.t_ij.to_se3().unwrap();
+    let pose = result.t_ij;
     assert!(
         pose.translation.norm() < 0.05,
         "translation {}",
@@ -59,7 +59,7 @@ fn a_frame_without_valid_depth_is_a_clear_error() {
     let (source, mut target) = frames();
     target.depth.iter_mut().for_each(|d| *d = 0.0);
     match registrar().register(&source, &target) {
-        Err(TrainerError::Data { reason }) => {
+        Err(RegisterError::Data { reason }) => {
             assert!(reason.contains("no valid depth"), "{reason}")
         }
         other => panic!("expected a data error, got {other:?}"),
@@ -73,7 +73,7 @@ fn a_blank_image_gives_a_finite_low_confidence_result_or_an_error() {
     match registrar().register(&source, &target) {
         Ok(result) => {
             assert!(result.confidence.is_finite() && result.confidence <= 1.0);
-            assert!(result.t_ij.to_se3().is_ok());
+            assert!(result.t_ij.to_matrix4().iter().all(|v| v.is_finite()));
         }
         Err(e) => assert!(!e.to_string().is_empty()),
     }
@@ -96,7 +96,7 @@ fn the_test_time_inner_iterations_change_the_pose_and_keep_it_finite() {
         ..paper_config
     });
     let refined = registrar.register(&source, &target).unwrap();
-    let (a, b) = (paper.t_ij.to_se3().unwrap(), refined.t_ij.to_se3().unwrap());
+    let (a, b) = (paper.t_ij, refined.t_ij);
     assert!(b.translation.iter().all(|v| v.is_finite()));
     assert!(b.rotation.log().iter().all(|v| v.is_finite()));
     let change =
@@ -113,7 +113,7 @@ fn the_test_time_inner_iterations_change_the_pose_and_keep_it_finite() {
 
 #[test]
 fn a_sequence_in_memory_gives_the_poses_of_the_frame_by_frame_registration() {
-    use anchorreg_trainer::export::trajectory::register_frames;
+    use anchorreg::registrar::register_frames;
     let settings = RenderSettings::square(64).unwrap();
     let scene =
         SyntheticSequence::generate(6, 8, &settings, &SequenceConfig::for_image(64, 64), None)
@@ -136,6 +136,6 @@ fn a_sequence_in_memory_gives_the_poses_of_the_frame_by_frame_registration() {
     assert!(poses[0].rotation.log().norm() < 1e-9);
     assert!(matches!(
         registrar.register_sequence(&frames[..1]),
-        Err(TrainerError::Data { .. })
+        Err(RegisterError::Data { .. })
     ));
 }

@@ -1,8 +1,9 @@
 //! The bridge against pure libtorch autograd on chains of tch and bridged ops.
 
 use anchorreg_matching::sinkhorn::SinkhornOptions;
-use anchorreg_trainer::kernels::{KabschOp, RetractOp, SinkhornOp};
-use anchorreg_trainer::{BridgedOp, HostTensor, Tape, TrainerError};
+use anchorreg::kernels::{KabschOp, RetractOp, SinkhornOp};
+use anchorreg::RegisterError;
+use anchorreg::bridge::{BridgedOp, HostTensor, Tape};
 use approx::assert_relative_eq;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -35,7 +36,7 @@ impl BridgedOp for RowSoftmax {
         "row softmax"
     }
 
-    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, RegisterError> {
         let x = &inputs[0];
         let cols = x.shape[1] as usize;
         let mut y = x.data.clone();
@@ -53,7 +54,7 @@ impl BridgedOp for RowSoftmax {
         Ok(vec![y])
     }
 
-    fn backward(&self, output_grads: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+    fn backward(&self, output_grads: &[HostTensor]) -> Result<Vec<HostTensor>, RegisterError> {
         let y = self.output.as_ref().expect("forward ran");
         let g = &output_grads[0];
         let cols = y.shape[1] as usize;
@@ -82,7 +83,7 @@ impl BridgedOp for Product {
         "product"
     }
 
-    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, RegisterError> {
         self.inputs = inputs.to_vec();
         let data = inputs[0]
             .data
@@ -93,7 +94,7 @@ impl BridgedOp for Product {
         Ok(vec![HostTensor::new(data, inputs[0].shape.clone())?])
     }
 
-    fn backward(&self, g: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+    fn backward(&self, g: &[HostTensor]) -> Result<Vec<HostTensor>, RegisterError> {
         let ga = g[0]
             .data
             .iter()
@@ -194,10 +195,10 @@ fn a_backward_that_returns_the_wrong_shape_is_an_error() {
         fn name(&self) -> &str {
             "broken"
         }
-        fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, RegisterError> {
             Ok(vec![inputs[0].clone()])
         }
-        fn backward(&self, _: &[HostTensor]) -> Result<Vec<HostTensor>, TrainerError> {
+        fn backward(&self, _: &[HostTensor]) -> Result<Vec<HostTensor>, RegisterError> {
             Ok(vec![HostTensor::zeros(&[1])])
         }
     }
@@ -207,7 +208,7 @@ fn a_backward_that_returns_the_wrong_shape_is_an_error() {
     let loss = y.sum(Kind::Double);
     assert!(matches!(
         tape.backward(&loss, &[w]),
-        Err(TrainerError::Shape { .. })
+        Err(RegisterError::Shape { .. })
     ));
 }
 
