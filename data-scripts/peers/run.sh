@@ -3,7 +3,7 @@
 # odometry, identity) on one sequence. Creates its own virtual environment on first use:
 #   $XDG_CACHE_HOME/anchorreg/peers-venv (or ~/.cache/anchorreg/peers-venv),
 # or the directory in $PEERS_VENV. All arguments go to `python -m peers`, e.g.
-#   data-scripts/peers/run.sh ../shared/data/sun3d-office-fragment --out out/peers/sun3d --gap 20
+#   data-scripts/peers/run.sh data/samples/sun3d-office-fragment --out out/peers/sun3d --gap 20
 #   data-scripts/peers/run.sh --test        # the self-checks (tests/)
 set -euo pipefail
 

@@ -8,7 +8,7 @@
 //! pairwise match is present with 10% pointing to a random point instead, plus three
 //! low-mass entries per row (the spread of a soft plan).
 
-#[path = "../tests/common/synthetic.rs"]
+#[path = "../tests/it/common/synthetic.rs"]
 mod synthetic;
 
 use std::hint::black_box;

@@ -1,5 +1,5 @@
 """Self-checks of the peers: preprocessing conventions, Kabsch / RANSAC, metrics, and the
-pose direction of every method on a real pair (skipped without the shared data)."""
+pose direction of every method on a real pair (the repository's samples)."""
 
 import unittest
 from pathlib import Path
@@ -10,7 +10,7 @@ from peers import data, metrics
 from peers.data import Frame
 from peers.methods import METHODS, PeerFailure, backproject, kabsch, ransac_rigid
 
-SHARED = Path(__file__).resolve().parents[4] / "shared" / "data"
+SHARED = Path(__file__).resolve().parents[3] / "data" / "samples"
 
 
 def random_pose(rng, angle=0.3, shift=0.5):
@@ -133,7 +133,7 @@ class Config:
     voxel, fpfh_iterations, odometry_depth_diff, seed = 0.05, 100000, 0.07, 0
 
 
-@unittest.skipUnless((SHARED / "sun3d-office-fragment").is_dir(), "shared data missing")
+@unittest.skipUnless((SHARED / "sun3d-office-fragment").is_dir(), "sample data missing")
 class RealPairDirection(unittest.TestCase):
     """On a real pair 10 frames apart, every method must land closer to T_ij than to its
     inverse (a wrong direction doubles the error of a ~15 cm motion)."""

@@ -1,9 +1,9 @@
-//! The TUM loader on the real fr1/xyz excerpt. Reads `../shared/data/` (tum-fr1-xyz-10).
-
-mod common;
+//! The TUM loader on the real fr1/xyz excerpt. Reads `data/samples/` (tum-fr1-xyz-10).
 
 use anchorreg_rgbd::loaders::tum::{self, TumIntrinsics, TumOptions};
 use approx::assert_relative_eq;
+
+use crate::common;
 
 fn fr1() -> TumOptions {
     TumOptions::new(TumIntrinsics::Freiburg1)

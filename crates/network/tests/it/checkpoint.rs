@@ -1,13 +1,13 @@
 //! Checkpoint round trips, strict loading with typed errors, and the import of a torchvision
 //! ResNet-18 state dict.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 
 use anchorreg_network::checkpoint::{metadata_path, read_metadata};
 use anchorreg_network::{BackboneInit, FeatureNetwork, NetworkConfig, NetworkError};
 use tch::{Device, Kind, Tensor, nn};
+
+use crate::common;
 
 /// A fresh directory under the target's temporary directory.
 fn scratch_dir(name: &str) -> PathBuf {
@@ -27,6 +27,7 @@ fn network(seed: u64) -> FeatureNetwork {
 
 #[test]
 fn save_then_load_is_bit_exact() {
+    let _generator = common::lock_generator();
     let dir = scratch_dir("round-trip");
     let path = dir.join("model.safetensors");
     let net = network(31);
@@ -79,6 +80,7 @@ fn save_then_load_is_bit_exact() {
 
 #[test]
 fn other_configuration_is_refused_naming_the_field() {
+    let _generator = common::lock_generator();
     let dir = scratch_dir("config");
     let path = dir.join("model.safetensors");
     network(33).save(&path).unwrap();
@@ -101,6 +103,7 @@ fn other_configuration_is_refused_naming_the_field() {
 
 #[test]
 fn misshapen_missing_and_extra_tensors_are_named() {
+    let _generator = common::lock_generator();
     let dir = scratch_dir("tensors");
     let path = dir.join("model.safetensors");
     let net = network(34);
@@ -157,6 +160,7 @@ fn misshapen_missing_and_extra_tensors_are_named() {
 
 #[test]
 fn missing_files_and_bad_paths_are_typed_errors() {
+    let _generator = common::lock_generator();
     let dir = scratch_dir("missing");
     let path = dir.join("absent.safetensors");
     match FeatureNetwork::load(&path, Device::Cpu) {
@@ -201,6 +205,7 @@ fn write_torchvision_state_dict(path: &Path) -> Vec<(String, Tensor)> {
 
 #[test]
 fn torchvision_state_dict_imports_into_the_backbone() {
+    let _generator = common::lock_generator();
     let dir = scratch_dir("torchvision");
     let weights = dir.join("resnet18.safetensors");
     let state = write_torchvision_state_dict(&weights);
@@ -237,6 +242,7 @@ fn torchvision_state_dict_imports_into_the_backbone() {
 
 #[test]
 fn torchvision_import_names_a_missing_tensor() {
+    let _generator = common::lock_generator();
     let dir = scratch_dir("torchvision-missing");
     let weights = dir.join("partial.safetensors");
     let state = write_torchvision_state_dict(&weights);

@@ -2,12 +2,12 @@
 //! distance embedding (hence `Z_i`) is invariant to a rigid motion of a frame's points and
 //! anchors.
 
-mod common;
-
 use anchorreg_network::embedding::{anchor_mean_distance, sinusoidal_encoding};
 use anchorreg_network::{AttentionMode, FeatureNetwork, NetworkConfig};
 use nalgebra::{Rotation3, Vector3};
 use tch::{Device, Kind, Tensor};
+
+use crate::common;
 
 fn network(mode: AttentionMode) -> FeatureNetwork {
     let mut config = NetworkConfig::default();
@@ -17,6 +17,7 @@ fn network(mode: AttentionMode) -> FeatureNetwork {
 
 #[test]
 fn attention_is_permutation_equivariant_for_both_kernels() {
+    let _generator = common::lock_generator();
     for mode in [AttentionMode::Softmax, AttentionMode::Linear] {
         let net = network(mode);
         tch::manual_seed(42);
@@ -61,6 +62,7 @@ fn rotation_tensor(axis_angle: Vector3<f64>) -> Tensor {
 
 #[test]
 fn mean_anchor_distance_is_invariant_to_rigid_motion() {
+    let _generator = common::lock_generator();
     tch::manual_seed(43);
     let opts = (Kind::Float, Device::Cpu);
     let points = Tensor::randn([1, 100, 3], opts);
@@ -79,6 +81,7 @@ fn mean_anchor_distance_is_invariant_to_rigid_motion() {
 
 #[test]
 fn fine_features_are_invariant_to_a_rigid_motion_of_one_frame() {
+    let _generator = common::lock_generator();
     let net = network(AttentionMode::Linear);
     tch::manual_seed(44);
     let images = common::images(2, 64);

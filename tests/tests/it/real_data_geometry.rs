@@ -1,5 +1,5 @@
-//! The data and geometry crates together on the real SUN3D fragment (needs
-//! `../shared/data/sun3d-office-fragment`, which CI has): correspondences from the
+//! The data and geometry crates together on the real SUN3D fragment (the repository's
+//! sample `data/samples/sun3d-office-fragment`): correspondences from the
 //! ground-truth pose, Kabsch on their depth points, metrics and synchronization.
 
 use std::path::PathBuf;
@@ -13,7 +13,7 @@ use anchorreg_rgbd::loaders::threedmatch;
 use nalgebra::Point3;
 
 fn fragment() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/sun3d-office-fragment")
+    anchorreg_rgbd::samples::sample_dir(anchorreg_rgbd::samples::SUN3D_OFFICE_FRAGMENT)
 }
 
 /// Pixels of `source` whose depth point, moved by the true `T_ij`, lands on a pixel of

@@ -1,18 +1,14 @@
-//! A fixed seed makes the network deterministic. libtorch's generator is global, so every
-//! test of this file holds one lock (the other test binaries run in their own processes).
-
-mod common;
-
-use std::sync::Mutex;
+//! A fixed seed makes the network deterministic. libtorch's generator is global and every
+//! test of this binary that seeds or draws from it holds one lock (`common::lock_generator`).
 
 use anchorreg_network::{FeatureNetwork, NetworkConfig};
 use tch::Device;
 
-static GENERATOR: Mutex<()> = Mutex::new(());
+use crate::common;
 
 #[test]
 fn same_seed_gives_identical_parameters_and_outputs() {
-    let _lock = GENERATOR.lock().unwrap_or_else(|e| e.into_inner());
+    let _lock = common::lock_generator();
     let config = NetworkConfig::default();
     let run = |seed: u64| {
         let net = FeatureNetwork::with_seed(&config, Device::Cpu, seed).unwrap();
@@ -46,7 +42,7 @@ fn same_seed_gives_identical_parameters_and_outputs() {
 
 #[test]
 fn an_adam_step_lowers_the_loss() {
-    let _lock = GENERATOR.lock().unwrap_or_else(|e| e.into_inner());
+    let _lock = common::lock_generator();
     use tch::nn::OptimizerConfig;
     let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 23).unwrap();
     let mut opt = tch::nn::Adam::default()

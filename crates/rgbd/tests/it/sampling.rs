@@ -1,13 +1,13 @@
-//! Samplers on a known sequence, the real SUN3D fragment (reads `../shared/data/`,
+//! Samplers on a known sequence, the real SUN3D fragment (reads `data/samples/`,
 //! sun3d-office-fragment, frames 003160..003209).
-
-mod common;
 
 use anchorreg_rgbd::RgbdError;
 use anchorreg_rgbd::loaders::threedmatch;
 use anchorreg_rgbd::sampling::{
     ClipSampler, read_pair_list, resolve_pair_list, sliding_pairs, urr_test_pairs,
 };
+
+use crate::common;
 
 #[test]
 fn urr_pairs_are_every_gap_th_frame_paired_consecutively() {

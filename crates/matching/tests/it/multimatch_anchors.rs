@@ -2,10 +2,9 @@
 //! points the frames share (`d = 32` or `64` against about 200 shared points per
 //! frame). The universe points observed in every frame are the anchors.
 
-mod common;
-
 use anchorreg_matching::multimatch::{MultiMatchOptions, multi_match};
-use common::synthetic::{SyntheticSpec, precision_recall, synthetic};
+
+use crate::common::synthetic::{SyntheticSpec, precision_recall, synthetic};
 
 #[test]
 fn anchors_from_a_small_universe_are_pure() {

@@ -1,10 +1,22 @@
 //! Shared inputs of the integration tests: random images and scene geometry from a seeded
-//! libtorch generator.
+//! libtorch generator, and the lock every test that uses that generator holds.
 
 #![allow(dead_code)]
 
+use std::sync::{Mutex, MutexGuard, PoisonError};
+
 use anchorreg_network::{FeatureNetwork, POSE_INPUT_DIM, PoseObservation, gru::pose_input};
 use tch::{Device, Kind, Tensor};
+
+/// libtorch's random generator is global, and all the tests of this binary share one process:
+/// every test that seeds or draws from it holds this lock, so a seeded test draws only its own
+/// numbers.
+static GENERATOR: Mutex<()> = Mutex::new(());
+
+/// Holds libtorch's global generator until the guard drops (see [`GENERATOR`]).
+pub fn lock_generator() -> MutexGuard<'static, ()> {
+    GENERATOR.lock().unwrap_or_else(PoisonError::into_inner)
+}
 
 /// Random RGB images `[n, 3, size, size]` in `[0, 1]`.
 pub fn images(n: i64, size: i64) -> Tensor {

@@ -1,14 +1,14 @@
 //! Bad input gives a typed error naming the file, never a panic: fixtures are written to
-//! temp dirs, most from a copy of the real SUN3D frames (reads `../shared/data/`,
+//! temp dirs, most from a copy of the real SUN3D frames (reads `data/samples/`,
 //! sun3d-office-fragment).
-
-mod common;
 
 use std::path::{Path, PathBuf};
 
 use anchorreg_rgbd::RgbdError;
 use anchorreg_rgbd::loaders::tum::{self, TumIntrinsics, TumOptions};
 use anchorreg_rgbd::loaders::{scannet, threedmatch};
+
+use crate::common;
 
 /// A 3DMatch-layout copy of the first `n` SUN3D frames.
 fn sun3d_copy(tag: &str, n: usize) -> PathBuf {

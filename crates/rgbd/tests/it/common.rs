@@ -9,20 +9,14 @@ use anchorreg_geometry::Se3;
 use anchorreg_rgbd::RgbdFrame;
 use nalgebra::Point3;
 
-/// The SUN3D fragment in the 3DMatch layout (`../shared/data/`).
+/// The SUN3D fragment in the 3DMatch layout (the repository's `data/samples/`).
 pub fn sun3d_dir() -> PathBuf {
-    PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/data/sun3d-office-fragment"
-    ))
+    anchorreg_rgbd::samples::sample_dir(anchorreg_rgbd::samples::SUN3D_OFFICE_FRAGMENT)
 }
 
-/// The first 10 frames of TUM fr1/xyz (`../shared/data/`).
+/// The first 10 frames of TUM fr1/xyz (the repository's `data/samples/`).
 pub fn tum_dir() -> PathBuf {
-    PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/data/tum-fr1-xyz-10"
-    ))
+    anchorreg_rgbd::samples::sample_dir(anchorreg_rgbd::samples::TUM_FR1_XYZ_10)
 }
 
 /// A fresh, empty directory under the system temp dir, unique per process and call.

@@ -1,11 +1,11 @@
-//! The 3DMatch-layout loader on the real SUN3D fragment. Reads `../shared/data/`
+//! The 3DMatch-layout loader on the real SUN3D fragment. Reads `data/samples/`
 //! (sun3d-office-fragment).
-
-mod common;
 
 use anchorreg_rgbd::loaders::threedmatch;
 use anchorreg_rgbd::preprocess::{ColorFilter, PreprocessConfig, center_crop_resize, preprocess};
 use approx::assert_relative_eq;
+
+use crate::common;
 
 #[test]
 fn sun3d_frames_load_with_intrinsics_and_poses() {

@@ -1,8 +1,6 @@
 //! The ScanNet loader on a fixture in ScanNet's SensReader layout written from the real
-//! SUN3D frames (reads `../shared/data/`, sun3d-office-fragment): colour re-rendered at
+//! SUN3D frames (reads `data/samples/`, sun3d-office-fragment): colour re-rendered at
 //! 1296x968 through its own intrinsics, depth kept at 640x480 with its own intrinsics.
-
-mod common;
 
 use std::path::{Path, PathBuf};
 
@@ -10,6 +8,8 @@ use anchorreg_geometry::PinholeCamera;
 use anchorreg_rgbd::RgbdError;
 use anchorreg_rgbd::loaders::{scannet, threedmatch};
 use anchorreg_rgbd::preprocess::{AxisMap, ColorFilter, resample_rgb};
+
+use crate::common;
 
 /// The fixture's colour camera: focal ratio and principal point chosen unlike a plain
 /// 1296/640 scaling, so that a naive resize visibly misregisters.

@@ -2,10 +2,9 @@
 //! pairwise matches (run with `--nocapture` to print the table recorded in
 //! docs/method.md).
 
-mod common;
-
 use anchorreg_matching::multimatch::{MultiMatchOptions, multi_match};
-use common::synthetic::{SyntheticSpec, precision_recall, synthetic};
+
+use crate::common::synthetic::{SyntheticSpec, precision_recall, synthetic};
 
 /// Mean precision and recall over three seeds.
 fn curve_point(wrong: f64, missing: f64) -> (f64, f64) {

@@ -1,13 +1,12 @@
 //! Multi-matching against ground-truth partial permutations.
 
-mod common;
-
 use anchorreg_matching::MatchingError;
 use anchorreg_matching::multimatch::{
     DensePairwise, MultiMatchOptions, PairwiseMatching, SparseBlock, Sparsify, multi_match,
     multi_match_dense,
 };
-use common::synthetic::{SyntheticSpec, precision_recall, synthetic};
+
+use crate::common::synthetic::{SyntheticSpec, precision_recall, synthetic};
 
 /// Six frames over a universe of 40 points; each frame misses 30% of them (partial
 /// permutations) and holds 16 points of its own; `wrong` of the ground-truth pairwise

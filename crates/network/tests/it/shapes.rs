@@ -1,10 +1,10 @@
 //! Output shapes of the feature network for 128x128 and 256x256 clips of 2 and 6 frames,
 //! and of the window refinement.
 
-mod common;
-
 use anchorreg_network::{FeatureNetwork, NetworkConfig, NetworkError};
 use tch::{Device, Kind, Tensor};
+
+use crate::common;
 
 fn check_shapes(frames: i64, size: i64) {
     let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 11).unwrap();
@@ -30,26 +30,31 @@ fn check_shapes(frames: i64, size: i64) {
 
 #[test]
 fn two_frames_at_128() {
+    let _generator = common::lock_generator();
     check_shapes(2, 128);
 }
 
 #[test]
 fn six_frames_at_128() {
+    let _generator = common::lock_generator();
     check_shapes(6, 128);
 }
 
 #[test]
 fn two_frames_at_256() {
+    let _generator = common::lock_generator();
     check_shapes(2, 256);
 }
 
 #[test]
 fn six_frames_at_256() {
+    let _generator = common::lock_generator();
     check_shapes(6, 256);
 }
 
 #[test]
 fn windows_around_anchors_have_window_shape_and_mask_the_border() {
+    let _generator = common::lock_generator();
     let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 12).unwrap();
     let images = common::images(2, 64);
     let geometry = common::geometry(2, 64, 4);
@@ -82,6 +87,7 @@ fn windows_around_anchors_have_window_shape_and_mask_the_border() {
 
 #[test]
 fn window_centre_outside_the_map_is_a_typed_error() {
+    let _generator = common::lock_generator();
     let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 13).unwrap();
     let features = Tensor::zeros([1, 128, 16, 16], (Kind::Float, Device::Cpu));
     let centers = Tensor::from_slice(&[3i64, 3, 32, 4]).view([1, 2, 2]);
@@ -99,6 +105,7 @@ fn window_centre_outside_the_map_is_a_typed_error() {
 
 #[test]
 fn missing_geometry_with_distance_embedding_is_a_typed_error() {
+    let _generator = common::lock_generator();
     let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 14).unwrap();
     let images = common::images(2, 64);
     assert!(matches!(
@@ -120,6 +127,7 @@ fn missing_geometry_with_distance_embedding_is_a_typed_error() {
 
 #[test]
 fn mismatched_point_grid_is_a_shape_error() {
+    let _generator = common::lock_generator();
     let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 15).unwrap();
     let images = common::images(2, 64);
     let geometry = common::geometry(2, 32, 4);
@@ -131,6 +139,7 @@ fn mismatched_point_grid_is_a_shape_error() {
 
 #[test]
 fn invalid_pixels_may_hold_nan_points_but_valid_ones_may_not() {
+    let _generator = common::lock_generator();
     let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 16).unwrap();
     let images = common::images(2, 64);
     let g = common::geometry(2, 64, 4);
@@ -160,6 +169,7 @@ fn invalid_pixels_may_hold_nan_points_but_valid_ones_may_not() {
 
 #[test]
 fn frame_without_valid_anchors_gets_no_distance_embedding() {
+    let _generator = common::lock_generator();
     let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 17).unwrap();
     let images = common::images(2, 64);
     let g = common::geometry(2, 64, 4);

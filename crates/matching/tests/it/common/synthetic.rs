@@ -1,5 +1,7 @@
-// The body of the shared synthetic multi-matching generator, included by
-// `tests/common/synthetic.rs` and the multimatch bench (so it has no module docs of its own).
+//! Synthetic partial multi-matching problems with known ground truth, shared by the
+//! multi-matching tests and benchmark.
+
+#![allow(dead_code)]
 
 use anchorreg_matching::multimatch::{PairwiseMatching, SparseBlock};
 use rand::seq::SliceRandom;

@@ -1,9 +1,9 @@
 //! Gradients reach every trainable parameter.
 
-mod common;
-
 use anchorreg_network::{AttentionMode, FeatureNetwork, NetworkConfig};
 use tch::Device;
+
+use crate::common;
 
 fn assert_every_parameter_gets_a_gradient(config: &NetworkConfig) {
     let net = FeatureNetwork::with_seed(config, Device::Cpu, 21).unwrap();
@@ -34,6 +34,7 @@ fn assert_every_parameter_gets_a_gradient(config: &NetworkConfig) {
 
 #[test]
 fn every_parameter_gets_a_gradient_with_softmax_attention() {
+    let _generator = common::lock_generator();
     let mut config = NetworkConfig::default();
     config.attention.mode = AttentionMode::Softmax;
     assert_every_parameter_gets_a_gradient(&config);
@@ -41,6 +42,7 @@ fn every_parameter_gets_a_gradient_with_softmax_attention() {
 
 #[test]
 fn every_parameter_gets_a_gradient_with_linear_attention_and_learned_sigma_d() {
+    let _generator = common::lock_generator();
     let mut config = NetworkConfig::default();
     config.attention.mode = AttentionMode::Linear;
     config.attention.learn_sigma_d = true;
@@ -49,6 +51,7 @@ fn every_parameter_gets_a_gradient_with_linear_attention_and_learned_sigma_d() {
 
 #[test]
 fn every_parameter_gets_a_gradient_without_distance_embedding() {
+    let _generator = common::lock_generator();
     let config = NetworkConfig::without_distance_embedding();
     let net = FeatureNetwork::with_seed(&config, Device::Cpu, 22).unwrap();
     assert!(
