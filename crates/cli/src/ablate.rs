@@ -8,7 +8,7 @@
 //!                  [--variants ours,ours-gc,...] [--heldout-scenes 8] [--heldout-frames 61]
 //!                  [--sun3d DIR | --no-sun3d] [--sun3d-gap 20] [--sun3d-peers FILE...]
 //!                  [--heldout-peers FILE...]
-//!                  [--no-test-time] [--device cpu|cuda] [--no-progress]
+//!                  [--no-test-time] [--device cpu|auto|cuda[:N]] [--no-progress]
 //!                  [--export SLUG=DIR]...
 //! ```
 
@@ -69,9 +69,10 @@ pub struct Args {
     /// Evaluate the Ours variants with the training-time path only.
     #[arg(long)]
     no_test_time: bool,
-    /// `cpu`, `cuda` or `auto`.
+    /// Where the network trains: `cpu` (the default; the presets are tuned for it), `auto`
+    /// (CUDA device 0 when libtorch sees one), `cuda` or `cuda:N`.
     #[arg(long, default_value = "cpu")]
-    device: String,
+    device: anchorreg_network::DevicePreference,
     /// No progress bar.
     #[arg(long)]
     no_progress: bool,
@@ -92,13 +93,7 @@ pub fn run(args: Args) -> Result<()> {
             .map(|k| variant(k.trim()))
             .collect::<Result<Vec<_>, _>>()?
     };
-    let device = match args.device.as_str() {
-        "cpu" => tch::Device::Cpu,
-        "cuda" if tch::Cuda::is_available() => tch::Device::Cuda(0),
-        "cuda" => bail!("--device cuda: libtorch sees no CUDA device"),
-        "auto" => tch::Device::cuda_if_available(),
-        other => bail!("--device must be cpu, cuda or auto, got {other:?}"),
-    };
+    let device = crate::device::resolve(args.device)?;
     let real = (!args.no_sun3d && args.sun3d.is_dir()).then_some(&args.sun3d);
     let extra = real
         .into_iter()

@@ -68,6 +68,10 @@ struct Common {
     /// A checkpoint; the embedded default model without one.
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// Where the network runs: `auto` (CUDA device 0 when libtorch sees one), `cpu`,
+    /// `cuda` or `cuda:N`.
+    #[arg(long, default_value = "auto")]
+    device: anchorreg_network::DevicePreference,
     /// Use at most this many pairs of the sequence (all by default).
     #[arg(long)]
     max_pairs: Option<usize>,
@@ -117,9 +121,10 @@ struct SweepArgs {
 }
 
 fn registrar(common: &Common, config: RegistrarConfig) -> Result<Registrar> {
+    let device = common.device.resolve()?;
     Ok(match &common.checkpoint {
-        Some(path) => Registrar::from_checkpoint(path, config)?,
-        None => default_model::registrar(config)?,
+        Some(path) => Registrar::from_checkpoint_on(path, config, device)?,
+        None => default_model::registrar_on(config, device)?,
     })
 }
 

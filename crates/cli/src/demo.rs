@@ -6,7 +6,7 @@
 //!
 //! ```text
 //! anchorreg demo [--out out/demo] [--frames 61] [--gap 10] [--seed 2026]
-//!                [--syncmatch models/syncmatch]
+//!                [--syncmatch models/syncmatch] [--device auto|cpu|cuda[:N]]
 //! ```
 
 use std::path::PathBuf;
@@ -42,6 +42,10 @@ pub struct Args {
     /// The SyncMatch model directory (`cargo xtask ablate --export syncm=DIR` writes one).
     #[arg(long, default_value = "models/syncmatch")]
     syncmatch: PathBuf,
+    /// Where the network runs: `auto` (CUDA device 0 when libtorch sees one), `cpu`,
+    /// `cuda` or `cuda:N`.
+    #[arg(long, default_value = "auto")]
+    device: anchorreg_network::DevicePreference,
 }
 
 
@@ -66,11 +70,12 @@ pub fn run(args: Args) -> Result<()> {
         clock.elapsed().as_secs_f64()
     );
 
+    let device = crate::device::resolve(args.device)?;
     let clock = Instant::now();
-    let registrar = default_model::registrar(RegistrarConfig::default())?;
+    let registrar = default_model::registrar_on(RegistrarConfig::default(), device)?;
     let syncmatch = if args.syncmatch.join("network.safetensors").is_file() {
         Some(
-            load_model(&args.syncmatch)
+            load_model(&args.syncmatch, device)
                 .with_context(|| format!("loading {}", args.syncmatch.display()))?,
         )
     } else {

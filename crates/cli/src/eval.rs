@@ -7,7 +7,7 @@
 //! anchorreg eval --dataset DIR [--layout auto|threedmatch|scannet|tum]
 //!                [--checkpoint default|RUN_DIR|CHECKPOINT_DIR|MODEL_DIR|FILE]
 //!                [--pipeline test-time|training] [--gap 20] [--sliding] [--size N]
-//!                [--name NAME] [--peers DIR...] [--out DIR]
+//!                [--name NAME] [--peers DIR...] [--out DIR] [--device auto|cpu|cuda[:N]]
 //! ```
 //!
 //! `--pipeline test-time` (the default) is the paper's test-time path ([`Registrar`]);
@@ -67,6 +67,10 @@ pub struct Args {
     /// without one an untrained network with seed 0 is evaluated.
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// Where the network runs: `auto` (CUDA device 0 when libtorch sees one), `cpu`,
+    /// `cuda` or `cuda:N`.
+    #[arg(long, default_value = "auto")]
+    device: anchorreg_network::DevicePreference,
     /// Which path registers a pair.
     #[arg(long, value_enum, default_value = "test-time")]
     pipeline: Pipeline,
@@ -110,19 +114,20 @@ fn open(args: &Args) -> Result<Vec<Sequence>> {
 
 /// The network and, where known, the configuration it was trained with.
 fn model(args: &Args) -> Result<(FeatureNetwork, Option<TrainConfig>, String)> {
+    let device = crate::device::resolve(args.device)?;
     Ok(match &args.checkpoint {
         // The test-time path needs no training configuration: a bare weights file will do.
         Some(path)
             if args.pipeline == Pipeline::TestTime
                 && path.is_file()
-                && load_model(path).is_err() =>
+                && load_model(path, device).is_err() =>
         {
-            let net = FeatureNetwork::load(path, anchorreg_network::default_device())
+            let net = FeatureNetwork::load(path, device)
                 .with_context(|| format!("loading the network {}", path.display()))?;
             (net, None, "ours".to_string())
         }
         Some(path) => {
-            let m = load_model(path)
+            let m = load_model(path, device)
                 .with_context(|| format!("loading the model {}", path.display()))?;
             let name = match args.pipeline {
                 Pipeline::TestTime => "ours".to_string(),
@@ -134,11 +139,7 @@ fn model(args: &Args) -> Result<(FeatureNetwork, Option<TrainConfig>, String)> {
             (m.net, Some(m.config), name)
         }
         None => (
-            FeatureNetwork::with_seed(
-                &NetworkConfig::default(),
-                anchorreg_network::default_device(),
-                0,
-            )?,
+            FeatureNetwork::with_seed(&NetworkConfig::default(), device, 0)?,
             None,
             "untrained".to_string(),
         ),

@@ -14,6 +14,7 @@
 mod ablate;
 mod bench_register;
 mod demo;
+mod device;
 mod eval;
 mod progress;
 mod register;

@@ -129,6 +129,10 @@ pub struct RegisterArgs {
     /// embedded default model.
     #[arg(long, value_name = "FILE")]
     checkpoint: Option<PathBuf>,
+    /// Where the network runs: `auto` (CUDA device 0 when libtorch sees one), `cpu`,
+    /// `cuda` or `cuda:N`.
+    #[arg(long, default_value = "auto")]
+    device: anchorreg_network::DevicePreference,
     /// Network input size (centre crop, resize).
     #[arg(long, default_value_t = 128)]
     size: u32,
@@ -248,6 +252,7 @@ fn frame_json(frame: &RgbdFrame, index: Option<usize>) -> FrameJson {
 
 /// The registrar, the model's name for the report, and the seconds loading took.
 fn load_model(args: &RegisterArgs) -> Result<(Registrar, String, f64)> {
+    let device = crate::device::resolve(args.device)?;
     let clock = Instant::now();
     let config = RegistrarConfig {
         image_size: args.size,
@@ -262,12 +267,13 @@ fn load_model(args: &RegisterArgs) -> Result<(Registrar, String, f64)> {
                 })
                 .context("cannot load the checkpoint");
             }
-            let registrar = Registrar::from_checkpoint(path, config)
+            let registrar = Registrar::from_checkpoint_on(path, config, device)
                 .with_context(|| format!("cannot load the checkpoint {}", path.display()))?;
             (registrar, path.display().to_string())
         }
         None => (
-            default_model::registrar(config).context("cannot load the embedded default model")?,
+            default_model::registrar_on(config, device)
+                .context("cannot load the embedded default model")?,
             "default".to_string(),
         ),
     };

@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! anchorreg train --config FILE --out RUN_DIR [--resume] [--steps N]
-//!                 [--validation-clips K] [--device cpu|cuda] [--no-progress]
+//!                 [--validation-clips K] [--device cpu|auto|cuda[:N]] [--no-progress]
 //! anchorreg train --config FILE --bench-steps N
 //! ```
 //!
@@ -37,9 +37,10 @@ pub struct Args {
     /// Held-out clips per validation (0 switches validation off).
     #[arg(long, default_value_t = 8)]
     validation_clips: usize,
-    /// `cpu`, `cuda` or `auto` (CUDA when available).
+    /// Where the network trains: `cpu` (the default; the presets are tuned for it), `auto`
+    /// (CUDA device 0 when libtorch sees one), `cuda` or `cuda:N`.
     #[arg(long, default_value = "cpu")]
-    device: String,
+    device: anchorreg_network::DevicePreference,
     /// No progress bar.
     #[arg(long)]
     no_progress: bool,
@@ -48,19 +49,6 @@ pub struct Args {
     bench_steps: Option<usize>,
 }
 
-fn device(name: &str) -> Result<tch::Device> {
-    Ok(match name {
-        "cpu" => tch::Device::Cpu,
-        "cuda" => {
-            if !tch::Cuda::is_available() {
-                bail!("--device cuda: libtorch sees no CUDA device");
-            }
-            tch::Device::Cuda(0)
-        }
-        "auto" => tch::Device::cuda_if_available(),
-        other => bail!("--device must be cpu, cuda or auto, got {other:?}"),
-    })
-}
 
 fn bench(config: &TrainConfig, steps: usize, device: tch::Device) -> Result<()> {
     if steps < 2 {
@@ -138,7 +126,7 @@ fn bench(config: &TrainConfig, steps: usize, device: tch::Device) -> Result<()> 
 pub fn run(args: Args) -> Result<()> {
     let config = TrainConfig::from_toml_file(&args.config)
         .with_context(|| format!("reading the configuration {}", args.config.display()))?;
-    let device = device(&args.device)?;
+    let device = crate::device::resolve(args.device)?;
     if let Some(steps) = args.bench_steps {
         return bench(&config, steps, device);
     }

@@ -39,6 +39,37 @@ impl DevicePreference {
     }
 }
 
+impl std::str::FromStr for DevicePreference {
+    type Err = NetworkError;
+
+    /// `auto`, `cpu`, `cuda` (device 0) or `cuda:N`.
+    fn from_str(text: &str) -> Result<Self> {
+        let invalid = || NetworkError::InvalidDevice {
+            text: text.to_string(),
+        };
+        match text.trim().to_ascii_lowercase().as_str() {
+            "auto" => Ok(Self::Auto),
+            "cpu" => Ok(Self::Cpu),
+            "cuda" => Ok(Self::Cuda(0)),
+            other => other
+                .strip_prefix("cuda:")
+                .and_then(|index| index.parse().ok())
+                .map(Self::Cuda)
+                .ok_or_else(invalid),
+        }
+    }
+}
+
+impl std::fmt::Display for DevicePreference {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Auto => write!(f, "auto"),
+            Self::Cpu => write!(f, "cpu"),
+            Self::Cuda(index) => write!(f, "cuda:{index}"),
+        }
+    }
+}
+
 /// CUDA device 0 when libtorch sees a GPU, the CPU otherwise.
 pub fn default_device() -> Device {
     if tch::Cuda::is_available() {
@@ -61,6 +92,25 @@ pub fn device_name(device: Device) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn preferences_parse_and_print_back() {
+        for (text, preference) in [
+            ("auto", DevicePreference::Auto),
+            ("cpu", DevicePreference::Cpu),
+            ("CUDA", DevicePreference::Cuda(0)),
+            ("cuda:3", DevicePreference::Cuda(3)),
+        ] {
+            assert_eq!(text.parse::<DevicePreference>().unwrap(), preference);
+        }
+        assert_eq!(DevicePreference::Cuda(2).to_string(), "cuda:2");
+        for bad in ["gpu", "cuda:", "cuda:-1", "cuda:x", ""] {
+            match bad.parse::<DevicePreference>() {
+                Err(NetworkError::InvalidDevice { text }) => assert_eq!(text, bad),
+                other => panic!("{bad:?} gave {other:?}"),
+            }
+        }
+    }
 
     #[test]
     fn cpu_always_resolves() {

@@ -77,6 +77,26 @@ pub enum NetworkError {
         /// The checkpoint's metadata file.
         file: PathBuf,
     },
+    /// Safetensors data that cannot be parsed: truncated, a malformed header, offsets that
+    /// do not match the buffer.
+    #[error("malformed safetensors data in {}: {source}", file.display())]
+    Safetensors {
+        /// The weight file, or a label such as `<in-memory checkpoint>` for bytes in memory.
+        file: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: safetensors::SafeTensorError,
+    },
+    /// A stored tensor of an element type the loader does not convert.
+    #[error("tensor `{tensor}` in {} has unsupported dtype {dtype}", file.display())]
+    UnsupportedDtype {
+        /// The stored tensor's name.
+        tensor: String,
+        /// The weight file, or a label for bytes in memory.
+        file: PathBuf,
+        /// The stored element type, e.g. `F16`.
+        dtype: String,
+    },
     /// A checkpoint path that does not end in `.safetensors`.
     #[error("checkpoint path {} must end in `.safetensors`", path.display())]
     CheckpointExtension {
@@ -100,6 +120,12 @@ pub enum NetworkError {
         /// The underlying error.
         #[source]
         source: serde_json::Error,
+    },
+    /// A device name that is none of `auto`, `cpu`, `cuda`, `cuda:N`.
+    #[error("unknown device {text:?}: expected auto, cpu, cuda or cuda:N")]
+    InvalidDevice {
+        /// The text given.
+        text: String,
     },
     /// A CUDA device was requested but libtorch sees none (or not that many).
     #[error("CUDA device {index} requested, libtorch sees {available} CUDA device(s)")]

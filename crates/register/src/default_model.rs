@@ -38,16 +38,23 @@ pub fn checkpoint_path() -> Result<PathBuf, RegisterError> {
 
 /// The default network on libtorch's default device.
 pub fn network() -> Result<FeatureNetwork, RegisterError> {
+    network_on(anchorreg_network::default_device())
+}
+
+/// The default network on `device`.
+pub fn network_on(device: tch::Device) -> Result<FeatureNetwork, RegisterError> {
     let path = checkpoint_path()?;
-    Ok(FeatureNetwork::load(
-        &path,
-        anchorreg_network::default_device(),
-    )?)
+    Ok(FeatureNetwork::load(&path, device)?)
 }
 
 /// A [`Registrar`] with the default network and `config`.
 pub fn registrar(config: RegistrarConfig) -> Result<Registrar, RegisterError> {
     Ok(Registrar::new(network()?, config))
+}
+
+/// A [`Registrar`] with the default network on `device` and `config`.
+pub fn registrar_on(config: RegistrarConfig, device: tch::Device) -> Result<Registrar, RegisterError> {
+    Ok(Registrar::new(network_on(device)?, config))
 }
 
 /// The folder the embedded files are written under.

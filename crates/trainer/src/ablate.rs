@@ -616,7 +616,7 @@ pub fn run_ablation_with_progress(
             clock.elapsed().as_secs_f64()
         ));
         bar.inc(1);
-        let model = load_model(&trained.checkpoint)?;
+        let model = load_model(&trained.checkpoint, options.device)?;
         let trained_config = model.config;
         // The registrar owns the network when there is one; the training path borrows it.
         let holder: Result<Registrar, anchorreg_network::FeatureNetwork> =

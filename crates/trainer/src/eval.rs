@@ -525,25 +525,28 @@ pub fn merge_summaries(
 
 /// A trained network with the configuration it was trained with.
 pub struct TrainedModel {
-    /// The network, on libtorch's default device.
+    /// The network, on the device it was loaded to.
     pub net: FeatureNetwork,
     /// The training configuration (method, components, input size, pipeline settings).
     pub config: TrainConfig,
-    /// The weights file it was read from.
+    /// The weights file it was read from (`<embedded default model>` for `default`).
     pub weights: PathBuf,
 }
 
 /// Loads a trained network and its training configuration from `path`, one of:
 /// `default` (the embedded default model); a run directory (`checkpoints/latest`); a
 /// checkpoint directory (`network.safetensors`, `state.json`); a model directory or a
-/// weights file with `train-config.toml` beside it (the layout of `models/default/`).
-pub fn load_model(path: &Path) -> Result<TrainedModel, TrainerError> {
-    let (weights, config) = if path.as_os_str() == "default" {
-        (
-            anchorreg::default_model::checkpoint_path()?,
-            crate::default_model::train_config()?,
-        )
-    } else {
+/// weights file with `train-config.toml` beside it (the layout of `models/default/`). The
+/// network goes to `device`.
+pub fn load_model(path: &Path, device: tch::Device) -> Result<TrainedModel, TrainerError> {
+    if path.as_os_str() == "default" {
+        return Ok(TrainedModel {
+            net: anchorreg::default_model::network_on(device)?,
+            config: crate::default_model::train_config()?,
+            weights: PathBuf::from("<embedded default model>"),
+        });
+    }
+    let (weights, config) = {
         let dir = if path.is_file() {
             path.parent().map(Path::to_path_buf).unwrap_or_default()
         } else if path.is_dir() {
@@ -573,7 +576,7 @@ pub fn load_model(path: &Path) -> Result<TrainedModel, TrainerError> {
         };
         (weights, config)
     };
-    let net = FeatureNetwork::load(&weights, anchorreg_network::default_device())?;
+    let net = FeatureNetwork::load(&weights, device)?;
     Ok(TrainedModel {
         net,
         config,
@@ -665,7 +668,7 @@ mod tests {
 
     #[test]
     fn a_missing_model_is_a_clear_error() {
-        let err = load_model(Path::new("/nonexistent/anchorreg-model"))
+        let err = load_model(Path::new("/nonexistent/anchorreg-model"), tch::Device::Cpu)
             .err()
             .unwrap()
             .to_string();

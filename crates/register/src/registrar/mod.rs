@@ -225,7 +225,16 @@ impl Registrar {
         path: impl AsRef<Path>,
         config: RegistrarConfig,
     ) -> Result<Self, RegisterError> {
-        let net = FeatureNetwork::load(path.as_ref(), anchorreg_network::default_device())?;
+        Self::from_checkpoint_on(path, config, anchorreg_network::default_device())
+    }
+
+    /// As [`Self::from_checkpoint`], with the network on `device`.
+    pub fn from_checkpoint_on(
+        path: impl AsRef<Path>,
+        config: RegistrarConfig,
+        device: tch::Device,
+    ) -> Result<Self, RegisterError> {
+        let net = FeatureNetwork::load(path.as_ref(), device)?;
         Ok(Self::new(net, config))
     }
 
