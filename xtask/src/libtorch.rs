@@ -3,7 +3,7 @@
 //! Order of preference:
 //! 1. `LIBTORCH` set by the user: checked (version, libraries) and used as it is.
 //! 2. The project cache, `$ANCHORREG_CACHE_DIR`, else `$XDG_CACHE_HOME/anchorreg`, else
-//!    `$HOME/.cache/anchorreg`: a Python virtual environment `torch-2.13.0/` holding the
+//!    `$HOME/.cache/anchorreg` (an empty variable counts as unset): a Python virtual environment `torch-2.13.0/` holding the
 //!    PyPI wheel `torch==2.13.0`, whose `torch/` directory is a complete libtorch (headers
 //!    and shared libraries; the CUDA build runs on a CPU-only machine).
 //!
@@ -81,16 +81,25 @@ impl Libtorch {
 }
 
 fn cache_dir() -> Result<PathBuf> {
-    if let Some(dir) = std::env::var_os("ANCHORREG_CACHE_DIR") {
-        return Ok(PathBuf::from(dir));
-    }
-    if let Some(dir) = std::env::var_os("XDG_CACHE_HOME").filter(|v| !v.is_empty()) {
-        return Ok(PathBuf::from(dir).join("anchorreg"));
-    }
-    match std::env::var_os("HOME") {
-        Some(home) => Ok(PathBuf::from(home).join(".cache").join("anchorreg")),
-        None => bail!("neither ANCHORREG_CACHE_DIR, XDG_CACHE_HOME nor HOME is set: set one"),
-    }
+    cache_dir_from(
+        std::env::var_os("ANCHORREG_CACHE_DIR"),
+        std::env::var_os("XDG_CACHE_HOME"),
+        std::env::var_os("HOME"),
+    )
+    .context("neither ANCHORREG_CACHE_DIR, XDG_CACHE_HOME nor HOME is set: set one")
+}
+
+/// The project cache from the values of `ANCHORREG_CACHE_DIR`, `XDG_CACHE_HOME` and `HOME`
+/// (in that order of preference); an empty value counts as unset.
+fn cache_dir_from(
+    anchorreg: Option<OsString>,
+    xdg: Option<OsString>,
+    home: Option<OsString>,
+) -> Option<PathBuf> {
+    let set = |v: Option<OsString>| v.filter(|v| !v.is_empty()).map(PathBuf::from);
+    set(anchorreg)
+        .or_else(|| set(xdg).map(|dir| dir.join("anchorreg")))
+        .or_else(|| set(home).map(|home| home.join(".cache").join("anchorreg")))
 }
 
 /// `torch/` inside a virtual environment: `lib/pythonX.Y/site-packages/torch`.
@@ -230,4 +239,43 @@ fn run_install_step(command: &mut Command, what: &str) -> Result<()> {
         bail!("the step to {what} failed ({status})");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn some(s: &str) -> Option<OsString> {
+        Some(OsString::from(s))
+    }
+
+    #[test]
+    fn the_cache_dir_prefers_anchorreg_then_xdg_then_home() {
+        assert_eq!(
+            cache_dir_from(some("/c"), some("/x"), some("/h")),
+            Some(PathBuf::from("/c"))
+        );
+        assert_eq!(
+            cache_dir_from(None, some("/x"), some("/h")),
+            Some(PathBuf::from("/x/anchorreg"))
+        );
+        assert_eq!(
+            cache_dir_from(None, None, some("/h")),
+            Some(PathBuf::from("/h/.cache/anchorreg"))
+        );
+        assert_eq!(cache_dir_from(None, None, None), None);
+    }
+
+    #[test]
+    fn empty_values_count_as_unset() {
+        assert_eq!(
+            cache_dir_from(some(""), some("/x"), some("/h")),
+            Some(PathBuf::from("/x/anchorreg"))
+        );
+        assert_eq!(
+            cache_dir_from(some(""), some(""), some("/h")),
+            Some(PathBuf::from("/h/.cache/anchorreg"))
+        );
+        assert_eq!(cache_dir_from(some(""), some(""), some("")), None);
+    }
 }

@@ -7,10 +7,14 @@
 //! may be present, and [`FeatureNetwork::load_weights`] refuses a checkpoint written for a
 //! different configuration, naming the first differing field. Both files are written to a
 //! temporary file in the target directory and renamed into place.
+//!
+//! [`FeatureNetwork::from_bytes`] loads a checkpoint from the two files' bytes in memory
+//! (e.g. embedded with `include_bytes!`) with the same checks, writing no file.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Tensor};
 
@@ -18,6 +22,9 @@ use crate::backbone::torchvision_tensor_names;
 use crate::config::NetworkConfig;
 use crate::model::FeatureNetwork;
 use crate::{NetworkError, Result};
+
+/// The label that stands for the file in errors about a checkpoint loaded from memory.
+pub const IN_MEMORY_LABEL: &str = "<in-memory checkpoint>";
 
 /// The `format` field of every metadata file.
 pub const CHECKPOINT_FORMAT: &str = "anchorreg-network-checkpoint";
@@ -110,14 +117,18 @@ fn temporary_sibling(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.{}.tmp{ext}", std::process::id()))
 }
 
-
 /// Reads and checks a checkpoint's metadata file (`checkpoint` is the `.safetensors` path).
 pub fn read_metadata(checkpoint: &Path) -> Result<CheckpointMetadata> {
     let path = metadata_path(checkpoint);
-    let text = std::fs::read_to_string(&path).map_err(io_error(&path))?;
+    let bytes = std::fs::read(&path).map_err(io_error(&path))?;
+    parse_metadata(&bytes, &path)
+}
+
+/// Parses and checks metadata JSON (format name and version); `file` names it in errors.
+fn parse_metadata(bytes: &[u8], file: &Path) -> Result<CheckpointMetadata> {
     let meta: CheckpointMetadata =
-        serde_json::from_str(&text).map_err(|source| NetworkError::Metadata {
-            path: path.clone(),
+        serde_json::from_slice(bytes).map_err(|source| NetworkError::Metadata {
+            path: file.to_path_buf(),
             source,
         })?;
     if meta.format != CHECKPOINT_FORMAT || meta.format_version != CHECKPOINT_FORMAT_VERSION {
@@ -125,7 +136,7 @@ pub fn read_metadata(checkpoint: &Path) -> Result<CheckpointMetadata> {
             field: "format".to_string(),
             expected: format!("{CHECKPOINT_FORMAT} v{CHECKPOINT_FORMAT_VERSION}"),
             found: format!("{} v{}", meta.format, meta.format_version),
-            file: path,
+            file: file.to_path_buf(),
         });
     }
     Ok(meta)
@@ -137,6 +148,61 @@ fn read_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
     let tensors = Tensor::read_safetensors(path)
         .map_err(NetworkError::torch(format!("reading {}", path.display())))?;
     Ok(tensors.into_iter().collect())
+}
+
+/// Deserializes every tensor of safetensors data in memory by name (on the CPU); `file`
+/// names the data in errors.
+fn tensors_from_bytes(bytes: &[u8], file: &Path) -> Result<HashMap<String, Tensor>> {
+    let data = SafeTensors::deserialize(bytes).map_err(|source| NetworkError::Safetensors {
+        file: file.to_path_buf(),
+        source,
+    })?;
+    data.tensors()
+        .into_iter()
+        .map(|(name, view)| {
+            let tensor = view_to_tensor(&name, &view, file)?;
+            Ok((name, tensor))
+        })
+        .collect()
+}
+
+/// One safetensors view as a CPU tensor of its dtype and shape, decoding the little-endian
+/// bytes element by element (the data need not be aligned).
+fn view_to_tensor(name: &str, view: &TensorView<'_>, file: &Path) -> Result<Tensor> {
+    fn decode<const N: usize, T>(data: &[u8], from_le: fn([u8; N]) -> T) -> Vec<T> {
+        data.chunks_exact(N)
+            .map(|chunk| {
+                let mut bytes = [0u8; N];
+                bytes.copy_from_slice(chunk);
+                from_le(bytes)
+            })
+            .collect()
+    }
+    let data = view.data();
+    let flat = match view.dtype() {
+        Dtype::F32 => Tensor::from_slice(&decode(data, f32::from_le_bytes)),
+        Dtype::F64 => Tensor::from_slice(&decode(data, f64::from_le_bytes)),
+        Dtype::I64 => Tensor::from_slice(&decode(data, i64::from_le_bytes)),
+        Dtype::I32 => Tensor::from_slice(&decode(data, i32::from_le_bytes)),
+        Dtype::I16 => Tensor::from_slice(&decode(data, i16::from_le_bytes)),
+        Dtype::I8 => Tensor::from_slice(&decode(data, i8::from_le_bytes)),
+        Dtype::U8 => Tensor::from_slice(data),
+        Dtype::BOOL => Tensor::from_slice(&data.iter().map(|&b| b != 0).collect::<Vec<_>>()),
+        other => {
+            return Err(NetworkError::UnsupportedDtype {
+                tensor: name.to_string(),
+                file: file.to_path_buf(),
+                dtype: format!("{other:?}"),
+            });
+        }
+    };
+    // `deserialize` checked that every shape fits the buffer, so each dimension fits i64.
+    let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
+    flat.f_view(shape.as_slice())
+        .map_err(NetworkError::torch(format!(
+            "shaping `{name}` from {} as {shape:?}",
+            file.display()
+        )))
 }
 
 /// The first leaf where two JSON values differ, as `(dotted path, left, right)`.
@@ -217,7 +283,29 @@ impl FeatureNetwork {
         check_extension(path)?;
         let meta = read_metadata(path)?;
         let mut net = Self::build(&meta.config, device, meta.initialization.clone())?;
-        net.load_tensors_strict(path)?;
+        let stored = read_tensors(path)?;
+        net.load_tensors_strict(&stored, path)?;
+        Ok(net)
+    }
+
+    /// Rebuilds and loads a checkpoint from its two files' bytes in memory, `metadata_json`
+    /// (the `.json` side file) and `weights_safetensors` (the `.safetensors` file), on
+    /// `device`, with the checks of [`FeatureNetwork::load`] and without touching the file
+    /// system. Errors name the data [`IN_MEMORY_LABEL`] where a file would be named: a
+    /// malformed metadata ([`NetworkError::Metadata`]) or safetensors
+    /// ([`NetworkError::Safetensors`]) buffer, a tensor of an unsupported dtype
+    /// ([`NetworkError::UnsupportedDtype`]; float, integer and bool dtypes are read, not
+    /// F16/BF16), a missing, extra or misshapen tensor.
+    pub fn from_bytes(
+        metadata_json: &[u8],
+        weights_safetensors: &[u8],
+        device: Device,
+    ) -> Result<Self> {
+        let label = Path::new(IN_MEMORY_LABEL);
+        let meta = parse_metadata(metadata_json, label)?;
+        let stored = tensors_from_bytes(weights_safetensors, label)?;
+        let mut net = Self::build(&meta.config, device, meta.initialization)?;
+        net.load_tensors_strict(&stored, label)?;
         Ok(net)
     }
 
@@ -240,13 +328,15 @@ impl FeatureNetwork {
                 file: metadata_path(path),
             });
         }
-        self.load_tensors_strict(path)?;
+        let stored = read_tensors(path)?;
+        self.load_tensors_strict(&stored, path)?;
         self.initialization = meta.initialization;
         Ok(())
     }
 
-    fn load_tensors_strict(&mut self, path: &Path) -> Result<()> {
-        let stored = read_tensors(path)?;
+    /// Copies `stored` into every variable after checking that each is present with its
+    /// shape and that nothing else is; `file` names the source in errors.
+    fn load_tensors_strict(&mut self, stored: &HashMap<String, Tensor>, file: &Path) -> Result<()> {
         let mut variables: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
         variables.sort_by(|a, b| a.0.cmp(&b.0));
         for (name, var) in &variables {
@@ -254,12 +344,12 @@ impl FeatureNetwork {
                 .get(name)
                 .ok_or_else(|| NetworkError::MissingTensor {
                     tensor: name.clone(),
-                    file: path.to_path_buf(),
+                    file: file.to_path_buf(),
                 })?;
             if src.size() != var.size() {
                 return Err(NetworkError::TensorShapeMismatch {
                     tensor: name.clone(),
-                    file: path.to_path_buf(),
+                    file: file.to_path_buf(),
                     expected: var.size(),
                     found: src.size(),
                 });
@@ -273,10 +363,10 @@ impl FeatureNetwork {
         if let Some(name) = extra.first() {
             return Err(NetworkError::UnexpectedTensor {
                 tensor: (*name).clone(),
-                file: path.to_path_buf(),
+                file: file.to_path_buf(),
             });
         }
-        copy_into(&mut variables, &stored, path, |name| name.to_string())
+        copy_into(&mut variables, stored, file, |name| name.to_string())
     }
 
     /// Imports torchvision ResNet-18 weights into the backbone from a safetensors file whose
@@ -376,6 +466,213 @@ mod tests {
             tmp.extension().and_then(|e| e.to_str()),
             Some("safetensors")
         );
+    }
+
+    /// A fresh directory under the system's temporary directory.
+    fn scratch_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!(
+            "anchorreg-network-checkpoint-{name}-{}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    /// A small seeded network saved to `name/model.safetensors`: the directory, the
+    /// network, and the bytes of its metadata and weights files.
+    fn saved(name: &str) -> (PathBuf, FeatureNetwork, Vec<u8>, Vec<u8>) {
+        let dir = scratch_dir(name);
+        let path = dir.join("model.safetensors");
+        let net = FeatureNetwork::with_seed(&NetworkConfig::default(), Device::Cpu, 5).unwrap();
+        net.save(&path).unwrap();
+        let meta = std::fs::read(metadata_path(&path)).unwrap();
+        let weights = std::fs::read(&path).unwrap();
+        (dir, net, meta, weights)
+    }
+
+    /// The tensor's raw bytes, for a bit-for-bit comparison.
+    fn raw(t: &Tensor) -> Vec<u8> {
+        let t = t.contiguous();
+        let numel = t.numel();
+        let mut bytes = vec![0u8; numel * t.kind().elt_size_in_bytes()];
+        t.copy_data_u8(&mut bytes, numel);
+        bytes
+    }
+
+    fn assert_same_variables(a: &FeatureNetwork, b: &FeatureNetwork) {
+        let a = a.var_store().variables();
+        let b = b.var_store().variables();
+        assert_eq!(a.len(), b.len());
+        for (name, t) in &a {
+            let u = &b[name];
+            assert_eq!((t.size(), t.kind()), (u.size(), u.kind()), "{name}");
+            assert!(raw(t) == raw(u), "{name} differs");
+        }
+    }
+
+    /// Safetensors bytes holding `tensors` (name, dtype, shape, little-endian data).
+    fn safetensors_bytes(tensors: &[(&str, Dtype, Vec<usize>, Vec<u8>)]) -> Vec<u8> {
+        let views: Vec<(&str, TensorView<'_>)> = tensors
+            .iter()
+            .map(|(name, dtype, shape, data)| {
+                (*name, TensorView::new(*dtype, shape.clone(), data).unwrap())
+            })
+            .collect();
+        safetensors::serialize(views, &None).unwrap()
+    }
+
+    /// The weights without `skip`, plus `extra` tensors.
+    fn rewritten(
+        weights: &[u8],
+        skip: Option<&str>,
+        extra: &[(&str, Dtype, Vec<usize>, Vec<u8>)],
+    ) -> Vec<u8> {
+        let data = SafeTensors::deserialize(weights).unwrap();
+        let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = data
+            .tensors()
+            .into_iter()
+            .filter(|(name, _)| Some(name.as_str()) != skip)
+            .map(|(name, view)| {
+                let (dtype, data) = (view.dtype(), view.data().to_vec());
+                (name, dtype, view.shape().to_vec(), data)
+            })
+            .collect();
+        tensors.extend(
+            extra
+                .iter()
+                .map(|(n, d, s, b)| (n.to_string(), *d, s.clone(), b.clone())),
+        );
+        let borrowed: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = tensors
+            .iter()
+            .map(|(n, d, s, b)| (n.as_str(), *d, s.clone(), b.clone()))
+            .collect();
+        safetensors_bytes(&borrowed)
+    }
+
+    fn is_in_memory(file: &Path) -> bool {
+        file == Path::new(IN_MEMORY_LABEL)
+    }
+
+    #[test]
+    fn from_bytes_equals_the_path_loaded_network_bit_for_bit() {
+        let (dir, net, meta, weights) = saved("from-bytes");
+        let from_path = FeatureNetwork::load(dir.join("model.safetensors"), Device::Cpu).unwrap();
+        let from_bytes = FeatureNetwork::from_bytes(&meta, &weights, Device::Cpu).unwrap();
+        assert_eq!(from_bytes.config(), from_path.config());
+        assert_eq!(from_bytes.initialization(), from_path.initialization());
+        assert_same_variables(&from_bytes, &from_path);
+        assert_same_variables(&from_bytes, &net);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn corrupt_bytes_give_typed_errors() {
+        let (dir, _net, meta, weights) = saved("corrupt");
+        std::fs::remove_dir_all(&dir).unwrap();
+        let load = |m: &[u8], w: &[u8]| FeatureNetwork::from_bytes(m, w, Device::Cpu);
+
+        match load(&meta, &weights[..weights.len() - 7]) {
+            Err(NetworkError::Safetensors { file, .. }) => assert!(is_in_memory(&file)),
+            other => panic!("truncated weights: {:?}", other.err()),
+        }
+        match load(&meta, &weights[..4]) {
+            Err(NetworkError::Safetensors { .. }) => {}
+            other => panic!("a 4-byte buffer: {:?}", other.err()),
+        }
+        match load(b"{\"format\": 3", &weights) {
+            Err(NetworkError::Metadata { path, .. }) => assert!(is_in_memory(&path)),
+            other => panic!("broken JSON: {:?}", other.err()),
+        }
+        let text = String::from_utf8(meta.clone()).unwrap();
+        let wrong_format = text.replace(CHECKPOINT_FORMAT, "something-else");
+        match load(wrong_format.as_bytes(), &weights) {
+            Err(NetworkError::ConfigMismatch { field, .. }) => assert_eq!(field, "format"),
+            other => panic!("wrong format: {:?}", other.err()),
+        }
+
+        let names = SafeTensors::deserialize(&weights)
+            .unwrap()
+            .names()
+            .into_iter()
+            .cloned()
+            .collect::<Vec<_>>();
+        let missing = "scalars.log_temperature";
+        assert!(names.iter().any(|n| n == missing));
+        match load(&meta, &rewritten(&weights, Some(missing), &[])) {
+            Err(NetworkError::MissingTensor { tensor, file }) => {
+                assert_eq!(tensor, missing);
+                assert!(is_in_memory(&file));
+            }
+            other => panic!("missing tensor: {:?}", other.err()),
+        }
+        let extra = ("not.a.variable", Dtype::F32, vec![2], vec![0u8; 8]);
+        match load(&meta, &rewritten(&weights, None, &[extra])) {
+            Err(NetworkError::UnexpectedTensor { tensor, .. }) => {
+                assert_eq!(tensor, "not.a.variable")
+            }
+            other => panic!("extra tensor: {:?}", other.err()),
+        }
+        let first = names.iter().min().unwrap().clone();
+        let misshapen = (first.as_str(), Dtype::F32, vec![1], vec![0u8; 4]);
+        match load(&meta, &rewritten(&weights, Some(&first), &[misshapen])) {
+            Err(NetworkError::TensorShapeMismatch { tensor, found, .. }) => {
+                assert_eq!(tensor, first);
+                assert_eq!(found, [1]);
+            }
+            other => panic!("misshapen tensor: {:?}", other.err()),
+        }
+        let half = (first.as_str(), Dtype::F16, vec![1], vec![0u8; 2]);
+        match load(&meta, &rewritten(&weights, Some(&first), &[half])) {
+            Err(NetworkError::UnsupportedDtype { tensor, dtype, .. }) => {
+                assert_eq!((tensor.as_str(), dtype.as_str()), (first.as_str(), "F16"));
+            }
+            other => panic!("F16 tensor: {:?}", other.err()),
+        }
+    }
+
+    #[test]
+    fn views_decode_to_their_dtype_and_shape() {
+        let le = |values: &[f64]| values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let bytes = safetensors_bytes(&[
+            ("f32", Dtype::F32, vec![2, 2], {
+                [1.5f32, -2.0, 0.25, 8.0]
+                    .iter()
+                    .flat_map(|v| v.to_le_bytes())
+                    .collect()
+            }),
+            ("f64", Dtype::F64, vec![3], le(&[1.0, -0.5, 1e300])),
+            ("i64", Dtype::I64, vec![1, 2], {
+                [i64::MIN, 7].iter().flat_map(|v| v.to_le_bytes()).collect()
+            }),
+            ("i32", Dtype::I32, vec![], (-3i32).to_le_bytes().to_vec()),
+            ("u8", Dtype::U8, vec![2], vec![0, 255]),
+            ("bool", Dtype::BOOL, vec![2], vec![1, 0]),
+            ("empty", Dtype::F32, vec![0, 3], vec![]),
+        ]);
+        let t = tensors_from_bytes(&bytes, Path::new(IN_MEMORY_LABEL)).unwrap();
+        let check = |name: &str, kind: tch::Kind, shape: &[i64]| {
+            assert_eq!(
+                (t[name].kind(), t[name].size()),
+                (kind, shape.to_vec()),
+                "{name}"
+            );
+        };
+        check("f32", tch::Kind::Float, &[2, 2]);
+        check("f64", tch::Kind::Double, &[3]);
+        check("i64", tch::Kind::Int64, &[1, 2]);
+        check("i32", tch::Kind::Int, &[]);
+        check("u8", tch::Kind::Uint8, &[2]);
+        check("bool", tch::Kind::Bool, &[2]);
+        check("empty", tch::Kind::Float, &[0, 3]);
+        let f32s = Vec::<f32>::try_from(t["f32"].flatten(0, -1)).unwrap();
+        assert_eq!(f32s, [1.5, -2.0, 0.25, 8.0]);
+        assert_eq!(Vec::<f64>::try_from(&t["f64"]).unwrap(), [1.0, -0.5, 1e300]);
+        let i64s = Vec::<i64>::try_from(t["i64"].flatten(0, -1)).unwrap();
+        assert_eq!(i64s, [i64::MIN, 7]);
+        assert_eq!(t["i32"].int64_value(&[]), -3);
+        assert_eq!(Vec::<u8>::try_from(&t["u8"]).unwrap(), [0, 255]);
+        assert_eq!(Vec::<bool>::try_from(&t["bool"]).unwrap(), [true, false]);
     }
 
     #[test]

@@ -3,21 +3,19 @@
 //!
 //! The files live in the repository's `models/default/` (`network.safetensors`, its
 //! `network.json` metadata and the `train-config.toml` it was trained with) and are
-//! compiled into the crate. libtorch reads checkpoints from files, so the first call writes
-//! them once into the cache directory (`$ANCHORREG_CACHE_DIR`, else
-//! `$XDG_CACHE_HOME/anchorreg`, else `~/.cache/anchorreg`, else the system's temporary
-//! directory), in a folder named by a hash of the weights, through a temporary folder and
-//! a rename, so a crashed write is never read back and different models never collide.
+//! compiled into the crate. The network is read straight from those bytes in memory
+//! ([`FeatureNetwork::from_bytes`]): nothing is written to disk and no cache directory is
+//! needed, so a read-only home or file system does not matter.
 //!
 //! ```no_run
 //! use anchorreg::default_model;
 //! use anchorreg::RegistrarConfig;
 //!
 //! let registrar = default_model::registrar(RegistrarConfig::default())?;
+//! // Or on a chosen device:
+//! let on_cpu = default_model::registrar_on(RegistrarConfig::default(), tch::Device::Cpu)?;
 //! # Ok::<(), anchorreg::RegisterError>(())
 //! ```
-
-use std::path::{Path, PathBuf};
 
 use anchorreg_network::FeatureNetwork;
 
@@ -31,120 +29,63 @@ pub const METADATA: &[u8] = include_bytes!("../../../models/default/network.json
 /// The training configuration (TOML) the default model was trained with.
 pub const TRAIN_CONFIG: &str = include_str!("../../../models/default/train-config.toml");
 
-/// The default model's checkpoint file, written to the cache directory on first use.
-pub fn checkpoint_path() -> Result<PathBuf, RegisterError> {
-    materialize(&cache_root())
-}
-
-/// The default network on libtorch's default device.
+/// The default network on libtorch's default device
+/// ([`anchorreg_network::default_device`]), read from the embedded bytes.
 pub fn network() -> Result<FeatureNetwork, RegisterError> {
     network_on(anchorreg_network::default_device())
 }
 
-/// The default network on `device`.
+/// The default network on `device`, read from the embedded bytes; writes no file.
 pub fn network_on(device: tch::Device) -> Result<FeatureNetwork, RegisterError> {
-    let path = checkpoint_path()?;
-    Ok(FeatureNetwork::load(&path, device)?)
+    Ok(FeatureNetwork::from_bytes(METADATA, WEIGHTS, device)?)
 }
 
-/// A [`Registrar`] with the default network and `config`.
+/// A [`Registrar`] with the default network (on libtorch's default device) and `config`.
 pub fn registrar(config: RegistrarConfig) -> Result<Registrar, RegisterError> {
     Ok(Registrar::new(network()?, config))
 }
 
 /// A [`Registrar`] with the default network on `device` and `config`.
-pub fn registrar_on(config: RegistrarConfig, device: tch::Device) -> Result<Registrar, RegisterError> {
+pub fn registrar_on(
+    config: RegistrarConfig,
+    device: tch::Device,
+) -> Result<Registrar, RegisterError> {
     Ok(Registrar::new(network_on(device)?, config))
-}
-
-/// The folder the embedded files are written under.
-fn cache_root() -> PathBuf {
-    let from_env = |name: &str| std::env::var_os(name).filter(|v| !v.is_empty());
-    if let Some(dir) = from_env("ANCHORREG_CACHE_DIR") {
-        return PathBuf::from(dir);
-    }
-    if let Some(dir) = from_env("XDG_CACHE_HOME") {
-        return PathBuf::from(dir).join("anchorreg");
-    }
-    if let Some(home) = from_env("HOME") {
-        return PathBuf::from(home).join(".cache").join("anchorreg");
-    }
-    std::env::temp_dir().join("anchorreg")
-}
-
-/// 64-bit FNV-1a: a stable content hash for the cache folder's name.
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
-    })
-}
-
-/// Writes the embedded checkpoint under `root` unless it is already there; returns the
-/// path of its `network.safetensors`.
-fn materialize(root: &Path) -> Result<PathBuf, RegisterError> {
-    let key = fnv1a(WEIGHTS) ^ fnv1a(METADATA).rotate_left(1);
-    let dir = root.join("models").join(format!("default-{key:016x}"));
-    let weights = dir.join("network.safetensors");
-    if weights.is_file() && dir.join("network.json").is_file() {
-        return Ok(weights);
-    }
-    let io = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| RegisterError::Io { path, source }
-    };
-    let parent = root.join("models");
-    std::fs::create_dir_all(&parent).map_err(io(&parent))?;
-    let partial = parent.join(format!("default-{key:016x}.{}.partial", std::process::id()));
-    let _ = std::fs::remove_dir_all(&partial);
-    std::fs::create_dir_all(&partial).map_err(io(&partial))?;
-    let written = (|| {
-        std::fs::write(partial.join("network.safetensors"), WEIGHTS).map_err(io(&partial))?;
-        std::fs::write(partial.join("network.json"), METADATA).map_err(io(&partial))?;
-        std::fs::write(partial.join("train-config.toml"), TRAIN_CONFIG).map_err(io(&partial))?;
-        std::fs::rename(&partial, &dir).map_err(io(&dir))
-    })();
-    if written.is_err() {
-        let _ = std::fs::remove_dir_all(&partial);
-        // Another process may have renamed its own copy into place first.
-        if weights.is_file() {
-            return Ok(weights);
-        }
-    }
-    written.map(|()| weights)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn scratch(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!(
-            "anchorreg-default-model-{name}-{}",
-            std::process::id()
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        dir
+    /// The repository's copy of the embedded checkpoint (read, never written).
+    const CHECKPOINT: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../models/default/network.safetensors"
+    );
+
+    #[test]
+    fn the_embedded_model_loads_from_memory_with_the_files_values() {
+        let net = network_on(tch::Device::Cpu).unwrap();
+        assert_eq!(net.device(), tch::Device::Cpu);
+        let from_file = FeatureNetwork::load(CHECKPOINT, tch::Device::Cpu).unwrap();
+        assert_eq!(net.config(), from_file.config());
+        assert_eq!(net.initialization(), from_file.initialization());
+        let a = net.var_store().variables();
+        let b = from_file.var_store().variables();
+        assert_eq!(a.len(), b.len());
+        for (name, t) in &a {
+            let u = &b[name];
+            assert_eq!((t.size(), t.kind()), (u.size(), u.kind()), "{name}");
+            assert!(t.equal(u), "{name} differs from the file's");
+        }
     }
 
     #[test]
-    fn the_embedded_checkpoint_is_written_once_and_loads() {
-        let root = scratch("load");
-        let first = materialize(&root).unwrap();
-        let modified = std::fs::metadata(&first).unwrap().modified().unwrap();
-        let second = materialize(&root).unwrap();
-        assert_eq!(first, second);
-        assert_eq!(
-            std::fs::metadata(&second).unwrap().modified().unwrap(),
-            modified
-        );
-        assert_eq!(std::fs::read(&first).unwrap(), WEIGHTS);
-        let leftovers: Vec<_> = std::fs::read_dir(root.join("models"))
-            .unwrap()
-            .filter_map(|e| e.ok())
-            .filter(|e| e.file_name().to_string_lossy().ends_with(".partial"))
-            .collect();
-        assert!(leftovers.is_empty());
-        FeatureNetwork::load(&first, tch::Device::Cpu).unwrap();
-        std::fs::remove_dir_all(&root).unwrap();
+    fn the_default_device_entry_points_load() {
+        // `network` and `registrar` go through `FeatureNetwork::from_bytes` on the embedded
+        // bytes only: no path is built and no file is written, whatever HOME is.
+        network().unwrap();
+        registrar(RegistrarConfig::default()).unwrap();
+        registrar_on(RegistrarConfig::default(), tch::Device::Cpu).unwrap();
     }
 }

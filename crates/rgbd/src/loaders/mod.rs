@@ -6,7 +6,11 @@
 //! - [`threedmatch`]: the 3DMatch / 7-Scenes / SUN3D layout (`frame-XXXXXX.*`).
 //! - [`scannet`]: ScanNet as exported by its SensReader (`color/`, `depth/`, `pose/`,
 //!   `intrinsic/`), colour resampled onto the depth grid.
-//! - [`tum`]: TUM RGB-D (`rgb.txt`, `depth.txt`, `groundtruth.txt`).
+//! - [`tum`]: TUM RGB-D (`rgb.txt`, `depth.txt`, `groundtruth.txt`, or a prepared
+//!   `associations.txt`).
+//!
+//! [`logfile`] reads and writes the `.log` trajectory format of Redwood, Open3D and the
+//! 3DMatch benchmark (`gt.log`), and converts its poses into the workspace's conventions.
 //!
 //! [`discover`] opens a directory of any of these layouts (or of several sequences)
 //! without being told which.
@@ -16,6 +20,7 @@
 
 pub mod discover;
 pub mod image_io;
+pub mod logfile;
 pub mod scannet;
 pub mod text;
 pub mod threedmatch;

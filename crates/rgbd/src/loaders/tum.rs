@@ -4,14 +4,27 @@
 //! <seq>/rgb.txt          timestamp rgb/<t>.png       (8-bit RGB, 640x480)
 //! <seq>/depth.txt        timestamp depth/<t>.png     (uint16, metres = value / 5000)
 //! <seq>/groundtruth.txt  timestamp tx ty tz qx qy qz qw   (camera-to-world, optional)
+//! <seq>/associations.txt t_rgb rgb/<t>.png t_depth depth/<t>.png   (optional)
 //! ```
 //!
 //! Colour and depth are associated like TUM's `associate.py`: every pair with
 //! `|t_rgb - (t_depth + offset)| < max_difference` is a candidate, candidates are taken
 //! in order of increasing difference while neither image is used yet, and the result is
-//! sorted by colour time. Each associated frame takes the ground-truth row nearest to its
-//! colour timestamp if that is within `max_difference`, and is dropped otherwise; without
-//! a `groundtruth.txt` frames have no pose.
+//! sorted by colour time.
+//!
+//! A prepared association file, as `associate.py rgb.txt depth.txt` writes one, is used
+//! instead when [`TumOptions::associations`] names one or the directory holds
+//! `associations.txt`: its rows pair the images (`rgb.txt` and `depth.txt` are then not
+//! read, and the offset is not used). Each row holds at least the four columns
+//! `t_rgb rgb_file t_depth depth_file`, files relative to the sequence directory;
+//! further columns (poses some scripts append) are ignored, blank lines and `#` comments
+//! skipped. Rows are sorted by colour time and numbered in that order
+//! ([`FrameEntry::frame_id`]). A malformed row, or one naming an image that does not
+//! exist, is [`RgbdError::Parse`] naming the association file and the line.
+//!
+//! Either way, each associated frame takes the ground-truth row nearest to its colour
+//! timestamp if that is within `max_difference`, and is dropped otherwise; without a
+//! `groundtruth.txt` frames have no pose.
 //!
 //! Intrinsics come from a named preset or a user file. Lens distortion is ignored: the
 //! images are used as published, without undistortion. The fr1 and fr2 colour cameras
@@ -30,6 +43,9 @@ use crate::RgbdError;
 
 /// Raw depth units to metres (TUM stores depth times 5000).
 pub const DEPTH_SCALE: f32 = 1.0 / 5000.0;
+
+/// The prepared association file a sequence directory may hold.
+pub const ASSOCIATIONS_FILE: &str = "associations.txt";
 
 /// TUM's default association window in seconds (as in `associate.py`).
 pub const DEFAULT_MAX_DIFFERENCE: f64 = 0.02;
@@ -94,6 +110,10 @@ pub struct TumOptions {
     pub offset: f64,
     /// Raw depth to metres.
     pub depth_scale: f32,
+    /// A prepared association file to pair colour and depth by (see the module docs);
+    /// `None` uses `<seq>/associations.txt` where it exists, else associates `rgb.txt`
+    /// and `depth.txt`.
+    pub associations: Option<PathBuf>,
 }
 
 impl TumOptions {
@@ -104,6 +124,7 @@ impl TumOptions {
             max_difference: DEFAULT_MAX_DIFFERENCE,
             offset: 0.0,
             depth_scale: DEPTH_SCALE,
+            associations: None,
         }
     }
 }
@@ -154,6 +175,151 @@ pub fn associate(
     matches
 }
 
+/// One row of a prepared association file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TumAssociation {
+    /// Colour timestamp, seconds.
+    pub rgb_timestamp: f64,
+    /// The colour image, relative to the sequence directory.
+    pub rgb_file: String,
+    /// Depth timestamp, seconds.
+    pub depth_timestamp: f64,
+    /// The depth image, relative to the sequence directory.
+    pub depth_file: String,
+    /// 1-based line in the association file.
+    pub line: usize,
+}
+
+/// Reads an association file's text (`path` names it in messages): rows
+/// `t_rgb rgb_file t_depth depth_file [more columns]`, blank lines and `#` comments
+/// skipped. A row with fewer than four columns, a timestamp that is not a finite number,
+/// or a fourth column that is a number (an association with `groundtruth.txt`, not with
+/// `depth.txt`) is [`RgbdError::Parse`] naming the line.
+pub fn parse_associations(text: &str, path: &Path) -> Result<Vec<TumAssociation>, RgbdError> {
+    let error = |line, reason: String| RgbdError::Parse {
+        path: path.to_path_buf(),
+        line,
+        reason,
+    };
+    let mut out = Vec::new();
+    for (index, line) in text.lines().enumerate() {
+        let line_no = index + 1;
+        if line.trim_start().starts_with('#') || line.trim().is_empty() {
+            continue;
+        }
+        let columns: Vec<&str> = line.split_whitespace().collect();
+        let [t_rgb, rgb_file, t_depth, depth_file, ..] = columns[..] else {
+            return Err(error(
+                line_no,
+                format!(
+                    "expected `t_rgb rgb_file t_depth depth_file`, found {} columns",
+                    columns.len()
+                ),
+            ));
+        };
+        let stamp = |token: &str| match token.parse::<f64>() {
+            Ok(t) if t.is_finite() => Ok(t),
+            _ => Err(error(
+                line_no,
+                format!("timestamp `{token}` is not a finite number"),
+            )),
+        };
+        let rgb_timestamp = stamp(t_rgb)?;
+        let depth_timestamp = stamp(t_depth)?;
+        if depth_file.parse::<f64>().is_ok() {
+            return Err(error(
+                line_no,
+                format!(
+                    "fourth column `{depth_file}` is a number, not a depth image; expected \
+                     `t_rgb rgb_file t_depth depth_file` (rgb.txt associated with depth.txt)"
+                ),
+            ));
+        }
+        out.push(TumAssociation {
+            rgb_timestamp,
+            rgb_file: rgb_file.to_string(),
+            depth_timestamp,
+            depth_file: depth_file.to_string(),
+            line: line_no,
+        });
+    }
+    Ok(out)
+}
+
+/// A colour and a depth image paired, before the ground truth is looked up.
+struct Paired {
+    /// Colour time, seconds.
+    timestamp: f64,
+    /// Colour file, relative to the sequence directory.
+    color: String,
+    /// Depth file, relative to the sequence directory.
+    depth: String,
+    /// [`FrameEntry::frame_id`].
+    frame_id: u64,
+}
+
+/// The pairs of an association file, sorted by colour time, each image checked to
+/// exist.
+fn read_associations(dir: &Path, path: &Path) -> Result<Vec<Paired>, RgbdError> {
+    let mut rows = parse_associations(&read_text(path)?, path)?;
+    for row in &rows {
+        for (what, file) in [("colour", &row.rgb_file), ("depth", &row.depth_file)] {
+            let full = dir.join(file);
+            if !full.is_file() {
+                return Err(RgbdError::Parse {
+                    path: path.to_path_buf(),
+                    line: row.line,
+                    reason: format!("{what} image {} does not exist", full.display()),
+                });
+            }
+        }
+    }
+    rows.sort_by(|a, b| a.rgb_timestamp.total_cmp(&b.rgb_timestamp));
+    Ok(rows
+        .into_iter()
+        .enumerate()
+        .map(|(k, row)| Paired {
+            timestamp: row.rgb_timestamp,
+            color: row.rgb_file,
+            depth: row.depth_file,
+            frame_id: k as u64,
+        })
+        .collect())
+}
+
+/// The pairs `associate` finds between `rgb.txt` and `depth.txt`, sorted by colour time;
+/// frame ids are the colour rows' ranks by time.
+fn associate_lists(dir: &Path, options: &TumOptions) -> Result<Vec<Paired>, RgbdError> {
+    let rgb_path = dir.join("rgb.txt");
+    let depth_path = dir.join("depth.txt");
+    let rgb = parse_tum_list(&read_text(&rgb_path)?, &rgb_path)?;
+    let depth = parse_tum_list(&read_text(&depth_path)?, &depth_path)?;
+    let rgb_times: Vec<f64> = rgb.iter().map(|e| e.timestamp).collect();
+    let depth_times: Vec<f64> = depth.iter().map(|e| e.timestamp).collect();
+    let rgb_rank = {
+        let order = sorted_order(&rgb_times);
+        let mut rank = vec![0u64; order.len()];
+        for (r, &i) in order.iter().enumerate() {
+            rank[i] = r as u64;
+        }
+        rank
+    };
+    Ok(associate(
+        &rgb_times,
+        &depth_times,
+        options.offset,
+        options.max_difference,
+    )
+    .into_iter()
+    .map(|(i, j)| Paired {
+        timestamp: rgb_times[i],
+        color: rgb[i].file.clone(),
+        depth: depth[j].file.clone(),
+        frame_id: rgb_rank[i],
+    })
+    .collect())
+}
+
 /// Index of the value in `sorted` nearest to `t`, if within `max_difference` (strictly).
 fn nearest(sorted: &[f64], t: f64, max_difference: f64) -> Option<usize> {
     let k = sorted.partition_point(|&s| s < t);
@@ -169,8 +335,8 @@ fn nearest(sorted: &[f64], t: f64, max_difference: f64) -> Option<usize> {
     best.map(|(_, c)| c)
 }
 
-/// Opens a TUM sequence directory. The lists and ground truth are read now, images when
-/// loaded.
+/// Opens a TUM sequence directory. The lists (or the association file) and ground truth
+/// are read now, images when loaded.
 pub fn open(dir: &Path, options: &TumOptions) -> Result<Sequence, RgbdError> {
     let valid = options.max_difference.is_finite()
         && options.max_difference > 0.0
@@ -184,10 +350,14 @@ pub fn open(dir: &Path, options: &TumOptions) -> Result<Sequence, RgbdError> {
         });
     }
     let (intrinsics, intrinsics_path) = options.intrinsics.resolve(dir)?;
-    let rgb_path = dir.join("rgb.txt");
-    let depth_path = dir.join("depth.txt");
-    let rgb = parse_tum_list(&read_text(&rgb_path)?, &rgb_path)?;
-    let depth = parse_tum_list(&read_text(&depth_path)?, &depth_path)?;
+    let associations = options.associations.clone().or_else(|| {
+        let path = dir.join(ASSOCIATIONS_FILE);
+        path.is_file().then_some(path)
+    });
+    let pairs = match &associations {
+        Some(path) => read_associations(dir, path)?,
+        None => associate_lists(dir, options)?,
+    };
     let gt_path = dir.join("groundtruth.txt");
     let ground_truth = if gt_path.is_file() {
         let mut rows = parse_tum_trajectory(&read_text(&gt_path)?, &gt_path)?;
@@ -201,43 +371,28 @@ pub fn open(dir: &Path, options: &TumOptions) -> Result<Sequence, RgbdError> {
         .map(|rows| rows.iter().map(|r| r.0).collect())
         .unwrap_or_default();
 
-    let rgb_times: Vec<f64> = rgb.iter().map(|e| e.timestamp).collect();
-    let depth_times: Vec<f64> = depth.iter().map(|e| e.timestamp).collect();
-    let rgb_rank = {
-        let order = sorted_order(&rgb_times);
-        let mut rank = vec![0u64; order.len()];
-        for (r, &i) in order.iter().enumerate() {
-            rank[i] = r as u64;
-        }
-        rank
-    };
     let mut entries = Vec::new();
-    for (i, j) in associate(
-        &rgb_times,
-        &depth_times,
-        options.offset,
-        options.max_difference,
-    ) {
+    for pair in pairs {
         let pose = match &ground_truth {
             None => None,
-            Some(rows) => match nearest(&gt_times, rgb_times[i], options.max_difference) {
+            Some(rows) => match nearest(&gt_times, pair.timestamp, options.max_difference) {
                 Some(k) => Some(rows[k].1),
                 None => continue,
             },
         };
-        let color_path = dir.join(&rgb[i].file);
+        let color_path = dir.join(&pair.color);
         let name = color_path
             .file_stem()
             .and_then(|s| s.to_str())
-            .unwrap_or(&rgb[i].file)
+            .unwrap_or(&pair.color)
             .to_string();
         entries.push(FrameEntry {
-            frame_id: rgb_rank[i],
+            frame_id: pair.frame_id,
             name,
             color_path,
-            depth_path: dir.join(&depth[j].file),
+            depth_path: dir.join(&pair.depth),
             pose,
-            timestamp: rgb_times[i],
+            timestamp: pair.timestamp,
         });
     }
     let Some(first) = entries.first() else {
@@ -298,5 +453,146 @@ mod tests {
             Some(TumIntrinsics::Freiburg1)
         );
         assert_eq!(TumIntrinsics::from_sequence_name("office"), None);
+    }
+
+    /// A scratch TUM directory with frames 1 and 2 of the fr1/xyz sample and its full
+    /// `rgb.txt`, `depth.txt` and `groundtruth.txt`.
+    fn scratch_sequence(name: &str) -> PathBuf {
+        let sample = crate::samples::sample_dir(crate::samples::TUM_FR1_XYZ_10);
+        let dir = std::env::temp_dir().join(format!("anchorreg-tum-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        for sub in ["rgb", "depth"] {
+            std::fs::create_dir_all(dir.join(sub)).unwrap();
+            for k in [1, 2] {
+                let file = format!("{sub}/{k}.png");
+                std::fs::copy(sample.join(&file), dir.join(&file)).unwrap();
+            }
+        }
+        for file in ["rgb.txt", "depth.txt", "groundtruth.txt"] {
+            std::fs::copy(sample.join(file), dir.join(file)).unwrap();
+        }
+        dir
+    }
+
+    fn fr1() -> TumOptions {
+        TumOptions::new(TumIntrinsics::Freiburg1)
+    }
+
+    #[test]
+    fn association_file_pairs_the_images() {
+        let dir = scratch_sequence("assoc");
+        // Without an association file the lists are associated (frames 3..10 are listed
+        // but not copied; opening reads only the first depth image).
+        let listed = open(&dir, &fr1()).unwrap();
+        assert_eq!(listed.len(), 10);
+        assert!(listed.entries()[0].depth_path.ends_with("depth/1.png"));
+        // A prepared file crossing the pairs, as no re-association would, with Windows
+        // line ends, a comment, extra columns, and rows out of time order.
+        std::fs::write(
+            dir.join(ASSOCIATIONS_FILE),
+            "# associate.py rgb.txt depth.txt\r\n\
+             1305031102.2058 rgb/2.png 1305031102.1658 depth/1.png 1 2 3\r\n\
+             \r\n\
+             1305031102.1658 rgb/1.png 1305031102.2058 depth/2.png\r\n",
+        )
+        .unwrap();
+        let seq = open(&dir, &fr1()).unwrap();
+        assert_eq!(seq.len(), 2);
+        let e = seq.entries();
+        assert_eq!((e[0].frame_id, e[1].frame_id), (0, 1));
+        assert!(e[0].color_path.ends_with("rgb/1.png"));
+        assert!(e[0].depth_path.ends_with("depth/2.png"));
+        assert!(e[1].depth_path.ends_with("depth/1.png"));
+        assert_eq!(e[0].name, "1");
+        assert!((e[0].timestamp - 1305031102.1658).abs() < 1e-6);
+        // Poses still come from groundtruth.txt by colour time.
+        assert_eq!(e[0].pose, listed.entries()[0].pose);
+        assert!(e[1].pose.is_some());
+        let frame = seq.load(0).unwrap();
+        assert_eq!(frame.depth.len(), 640 * 480);
+        // An explicit file elsewhere wins over associations.txt.
+        let elsewhere = dir.join("pairs-one.txt");
+        std::fs::write(
+            &elsewhere,
+            "1305031102.2058 rgb/2.png 1305031102.2058 depth/2.png\n",
+        )
+        .unwrap();
+        let options = TumOptions {
+            associations: Some(elsewhere),
+            ..fr1()
+        };
+        let one = open(&dir, &options).unwrap();
+        assert_eq!(one.len(), 1);
+        assert!(one.entries()[0].color_path.ends_with("rgb/2.png"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn association_errors_name_the_file_and_line() {
+        let dir = scratch_sequence("assoc-bad");
+        let path = dir.join(ASSOCIATIONS_FILE);
+        let parse_line = |text: &str| {
+            std::fs::write(&path, text).unwrap();
+            match open(&dir, &fr1()) {
+                Err(err @ RgbdError::Parse { .. }) => {
+                    let message = err.to_string();
+                    assert!(message.contains("associations.txt"), "{message}");
+                    let RgbdError::Parse { path: p, line, .. } = err else {
+                        unreachable!()
+                    };
+                    assert_eq!(p, path);
+                    (line, message)
+                }
+                other => panic!("expected a parse error, got {other:?}"),
+            }
+        };
+        let good = "1305031102.1658 rgb/1.png 1305031102.1658 depth/1.png\n";
+        let (line, message) = parse_line(&format!(
+            "{good}# c\n1305031102.2359 rgb/3.png 1305031102.2359 depth/3.png\n"
+        ));
+        assert_eq!(line, 3);
+        assert!(
+            message.contains("rgb/3.png") && message.contains("does not exist"),
+            "{message}"
+        );
+        let (line, message) = parse_line(&format!(
+            "{good}1305031102.2058 rgb/2.png 1305031102.2058 depth/7.png\n"
+        ));
+        assert_eq!(line, 2);
+        assert!(
+            message.contains("depth image") && message.contains("depth/7.png"),
+            "{message}"
+        );
+        let (line, message) = parse_line(&format!("{good}1305031102.2058 rgb/2.png\n"));
+        assert_eq!(line, 2);
+        assert!(message.contains("found 2 columns"), "{message}");
+        let (line, message) = parse_line("x rgb/1.png 1.0 depth/1.png\n");
+        assert_eq!(line, 1);
+        assert!(message.contains("`x`"), "{message}");
+        let (_, message) = parse_line("1.0 rgb/1.png nan depth/1.png\n");
+        assert!(message.contains("`nan`"), "{message}");
+        // rgb.txt associated with groundtruth.txt instead of depth.txt.
+        let (line, message) = parse_line(
+            "1305031102.1658 rgb/1.png 1305031102.1658 1.3434 0.6271 1.6606 0.6583 0.6112 -0.2938 -0.3266\n",
+        );
+        assert_eq!(line, 1);
+        assert!(message.contains("`1.3434` is a number"), "{message}");
+        // An explicit file that does not exist is an I/O error naming it.
+        let missing = dir.join("missing.txt");
+        let options = TumOptions {
+            associations: Some(missing.clone()),
+            ..fr1()
+        };
+        match open(&dir, &options) {
+            Err(RgbdError::Io { path, .. }) => assert_eq!(path, missing),
+            other => panic!("{other:?}"),
+        }
+        // An association file without rows leaves an empty sequence.
+        std::fs::write(&path, "# nothing\n").unwrap();
+        assert!(matches!(
+            open(&dir, &fr1()),
+            Err(RgbdError::EmptySequence { .. })
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
