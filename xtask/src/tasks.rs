@@ -207,7 +207,15 @@ fn run_cli_with(torch: &Libtorch, args: &[String], env: &[(&str, &str)]) -> Resu
     command.envs(env.iter().copied());
     announce_release_build();
     // cargo's own progress stays visible: the first release build takes minutes.
-    command.args(["run", "--release", "-p", "anchorreg-cli", "--bin", "anchorreg", "--"]);
+    command.args([
+        "run",
+        "--release",
+        "-p",
+        "anchorreg-cli",
+        "--bin",
+        "anchorreg",
+        "--",
+    ]);
     command.args(args);
     let what = format!("anchorreg {}", args.join(" "));
     run(command, &what)

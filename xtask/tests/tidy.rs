@@ -117,7 +117,8 @@ fn the_documents_every_engineer_updates_exist() {
 /// The only files that may name data outside the repository (`../shared/data`): the
 /// helper that resolves optional larger data and skips cleanly without it, and the
 /// renderer's refusal to take real evaluation frames as textures.
-const OPTIONAL_DATA_PATH_FILES: &[&str] = &["crates/rgbd/src/samples.rs", "crates/cli/src/render.rs"];
+const OPTIONAL_DATA_PATH_FILES: &[&str] =
+    &["crates/rgbd/src/samples.rs", "crates/cli/src/render.rs"];
 
 fn tracked_text_files(dir: &Path, out: &mut Vec<PathBuf>) {
     let Ok(entries) = fs::read_dir(dir) else {
@@ -145,14 +146,25 @@ fn tracked_text_files(dir: &Path, out: &mut Vec<PathBuf>) {
 fn nothing_but_the_optional_steps_reads_data_outside_the_repository() {
     let root = root();
     let mut files = Vec::new();
-    for dir in ["crates", "xtask", "tests", "data-scripts", "docs", "configs"] {
+    for dir in [
+        "crates",
+        "xtask",
+        "tests",
+        "data-scripts",
+        "docs",
+        "configs",
+    ] {
         tracked_text_files(&root.join(dir), &mut files);
     }
     files.push(root.join("README.md"));
     let this_file = root.join("xtask/tests/tidy.rs");
     let mut offenders = Vec::new();
     for file in files {
-        let relative = file.strip_prefix(&root).unwrap().to_string_lossy().into_owned();
+        let relative = file
+            .strip_prefix(&root)
+            .unwrap()
+            .to_string_lossy()
+            .into_owned();
         if file == this_file || OPTIONAL_DATA_PATH_FILES.contains(&relative.as_str()) {
             continue;
         }

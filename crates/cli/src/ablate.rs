@@ -131,7 +131,8 @@ pub fn run(args: Args) -> Result<()> {
         })
         .collect::<Result<Vec<_>>>()?;
     let report =
-        run_ablation_with_progress(&options, &crate::progress::Bar::new(!args.no_progress)).with_context(|| format!("ablation in {}", args.out.display()))?;
+        run_ablation_with_progress(&options, &crate::progress::Bar::new(!args.no_progress))
+            .with_context(|| format!("ablation in {}", args.out.display()))?;
     println!("{}", markdown(&report));
     println!(
         "wrote {} and {}",

@@ -13,17 +13,17 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use anchorreg::default_model;
+use anchorreg::registrar::{Registrar, RegistrarConfig, RegistrationTimes};
 use anchorreg_geometry::Se3;
 use anchorreg_geometry::metrics::{PoseError, median, pose_error};
 use anchorreg_rgbd::FramePair;
 use anchorreg_rgbd::loaders::threedmatch;
 use anchorreg_rgbd::sampling::sliding_pairs;
-use anchorreg::default_model;
+use anchorreg_rgbd::writer::write_atomic;
 use anchorreg_trainer::default_model::train_config;
-use anchorreg::registrar::{Registrar, RegistrarConfig, RegistrationTimes};
 use anchorreg_trainer::train::data::validation_clips;
 use anchorreg_trainer::train::plot::{Axes, Chart, write_chart};
-use anchorreg_rgbd::writer::write_atomic;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use serde::{Deserialize, Serialize};
@@ -189,7 +189,6 @@ fn truth(pair: &FramePair) -> Result<Se3> {
     })
 }
 
-
 fn mean(values: &[f64]) -> f64 {
     values.iter().sum::<f64>() / values.len().max(1) as f64
 }
@@ -322,7 +321,6 @@ fn peer_seconds(path: &Path, method: &str) -> Result<(f64, f64)> {
         .with_context(|| format!("{} has no timed method {method}", path.display()))?;
     Ok((seconds, pre))
 }
-
 
 /// Accuracy and time of one setting on one pair set.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -526,8 +524,8 @@ fn chart(rows: &[Row], path: &Path) -> Result<()> {
 }
 
 fn profile(args: &SpeedArgs) -> Result<()> {
-    use anchorreg_rgbd::Clip;
     use anchorreg::pipeline::clip::PreparedClip;
+    use anchorreg_rgbd::Clip;
     let common = &args.common;
     let pairs = sequence_pairs(common)?;
     let registrar = registrar(common, base_config(common))?;
@@ -658,7 +656,10 @@ pub fn run(cli: Cli) -> Result<()> {
             let text = table("coarse Sinkhorn iterations", &rows);
             println!("{text}");
             create_parent(&args.out.join("sinkhorn.json"))?;
-            write_atomic(&args.out.join("sinkhorn.json"), serde_json::to_string_pretty(&rows)?.as_bytes())?;
+            write_atomic(
+                &args.out.join("sinkhorn.json"),
+                serde_json::to_string_pretty(&rows)?.as_bytes(),
+            )?;
             write_atomic(&args.out.join("sinkhorn.md"), text.as_bytes())?;
             if let Some(path) = &args.chart {
                 chart(&rows, path)?;
@@ -670,7 +671,10 @@ pub fn run(cli: Cli) -> Result<()> {
             let text = table("inner iterations", &rows);
             println!("{text}");
             create_parent(&args.out.join("inner.json"))?;
-            write_atomic(&args.out.join("inner.json"), serde_json::to_string_pretty(&rows)?.as_bytes())?;
+            write_atomic(
+                &args.out.join("inner.json"),
+                serde_json::to_string_pretty(&rows)?.as_bytes(),
+            )?;
             write_atomic(&args.out.join("inner.md"), text.as_bytes())?;
             Ok(())
         }

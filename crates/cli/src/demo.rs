@@ -12,16 +12,16 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use anchorreg::default_model;
+use anchorreg::export::{matches, ply};
+use anchorreg::registrar::RegistrarConfig;
 use anchorreg_rgbd::loaders::threedmatch;
 use anchorreg_rgbd::sampling::urr_test_pairs;
+use anchorreg_rgbd::writer::write_atomic;
 use anchorreg_trainer::ablate::ensure_rendered;
-use anchorreg::default_model;
 use anchorreg_trainer::eval::{
     EvalSummary, Method, PairRecord, evaluate_pair, load_model, markdown_tables, summarize_records,
 };
-use anchorreg::export::{matches, ply};
-use anchorreg::registrar::RegistrarConfig;
-use anchorreg_rgbd::writer::write_atomic;
 use anyhow::{Context, Result, bail};
 
 /// Renders a scene, registers its pairs and writes what came out.
@@ -47,7 +47,6 @@ pub struct Args {
     #[arg(long, default_value = "auto")]
     device: anchorreg_network::DevicePreference,
 }
-
 
 pub fn run(args: Args) -> Result<()> {
     let total = Instant::now();
@@ -203,7 +202,10 @@ pub fn run(args: Args) -> Result<()> {
         png_path.display()
     );
     write_atomic(&args.out.join("summary.md"), tables.as_bytes())?;
-    write_atomic(&args.out.join("summary.json"), serde_json::to_string_pretty(&summaries)?.as_bytes())?;
+    write_atomic(
+        &args.out.join("summary.json"),
+        serde_json::to_string_pretty(&summaries)?.as_bytes(),
+    )?;
     println!(
         "wrote {} and summary.json; total {:.1} s",
         args.out.join("summary.md").display(),

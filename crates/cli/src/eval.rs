@@ -17,17 +17,17 @@
 
 use std::path::PathBuf;
 
+use anchorreg::registrar::{Registrar, RegistrarConfig};
 use anchorreg_network::{FeatureNetwork, NetworkConfig};
+use anchorreg_rgbd::loaders::discover::open_dataset;
 use anchorreg_rgbd::loaders::{Sequence, scannet, tum};
 use anchorreg_rgbd::sampling::{sliding_pairs, urr_test_pairs};
+use anchorreg_rgbd::writer::write_atomic;
 use anchorreg_trainer::TrainConfig;
 use anchorreg_trainer::eval::{
     EvalSummary, Method, PairRecord, evaluate_pair, load_model, markdown_tables, merge_summaries,
     summarize_records,
 };
-use anchorreg::registrar::{Registrar, RegistrarConfig};
-use anchorreg_rgbd::loaders::discover::open_dataset;
-use anchorreg_rgbd::writer::write_atomic;
 use anyhow::{Context, Result, bail};
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -110,7 +110,6 @@ fn open(args: &Args) -> Result<Vec<Sequence>> {
         open_dataset(&args.dataset)?
     })
 }
-
 
 /// The network and, where known, the configuration it was trained with.
 fn model(args: &Args) -> Result<(FeatureNetwork, Option<TrainConfig>, String)> {
@@ -239,8 +238,14 @@ pub fn run(args: Args) -> Result<()> {
     println!("{tables}");
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    write_atomic(&args.out.join("pairs.json"), serde_json::to_string_pretty(&ours)?.as_bytes())?;
-    write_atomic(&args.out.join("summary.json"), serde_json::to_string_pretty(&summaries)?.as_bytes())?;
+    write_atomic(
+        &args.out.join("pairs.json"),
+        serde_json::to_string_pretty(&ours)?.as_bytes(),
+    )?;
+    write_atomic(
+        &args.out.join("summary.json"),
+        serde_json::to_string_pretty(&summaries)?.as_bytes(),
+    )?;
     write_atomic(&args.out.join("summary.md"), tables.as_bytes())?;
     Ok(())
 }

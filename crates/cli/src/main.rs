@@ -21,7 +21,8 @@ mod register;
 mod render;
 mod train;
 
-use anyhow::Result;
+use std::process::ExitCode;
+
 use clap::{Parser, Subcommand};
 
 /// Self-supervised RGB-D registration with cycle-consistent anchor points.
@@ -50,14 +51,22 @@ enum Command {
     BenchRegister(Box<bench_register::Cli>),
 }
 
-fn main() -> Result<()> {
-    match Cli::parse().command {
+/// Exit codes: 0 success; 1 an error (bad input, a file that cannot be read or written,
+/// a model that cannot be loaded; the message names the file or value); 2 wrong
+/// arguments (clap); 3 `register` ran but found no pose (the report is written, with
+/// `"status": "failed"` and the reason).
+fn main() -> ExitCode {
+    let outcome = match Cli::parse().command {
         Command::Register(args) => register::run(&args),
-        Command::Train(args) => train::run(*args),
-        Command::Eval(args) => eval::run(*args),
-        Command::Ablate(args) => ablate::run(*args),
-        Command::Demo(args) => demo::run(*args),
-        Command::Render(args) => render::run(*args),
-        Command::BenchRegister(args) => bench_register::run(*args),
-    }
+        Command::Train(args) => train::run(*args).map(|()| ExitCode::SUCCESS),
+        Command::Eval(args) => eval::run(*args).map(|()| ExitCode::SUCCESS),
+        Command::Ablate(args) => ablate::run(*args).map(|()| ExitCode::SUCCESS),
+        Command::Demo(args) => demo::run(*args).map(|()| ExitCode::SUCCESS),
+        Command::Render(args) => render::run(*args).map(|()| ExitCode::SUCCESS),
+        Command::BenchRegister(args) => bench_register::run(*args).map(|()| ExitCode::SUCCESS),
+    };
+    outcome.unwrap_or_else(|e: anyhow::Error| {
+        eprintln!("Error: {e:?}");
+        ExitCode::FAILURE
+    })
 }

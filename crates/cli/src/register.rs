@@ -7,27 +7,28 @@
 //! - a dataset sequence: `--dataset DIR --layout L --sequence --trajectory OUT.txt`.
 
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 use std::time::Instant;
 
+use anchorreg::default_model;
+use anchorreg::export::ply::PlyOptions;
+use anchorreg::export::report::{
+    CONVENTION, CorrespondenceJson, FrameJson, GroundTruthJson, PairReport, REPORT_SCHEMA_VERSION,
+};
+use anchorreg::export::trajectory::{rebase, write_tum_trajectory};
+use anchorreg::export::{matches, ply};
+use anchorreg::registrar::{Registrar, RegistrarConfig, RegistrationStatus};
+use anchorreg::registrar::{SequenceEdge, pair_count, register_frames};
 use anchorreg_geometry::Se3;
+use anchorreg_geometry::metrics::median;
 use anchorreg_rgbd::loaders::Sequence;
 use anchorreg_rgbd::loaders::discover::{Layout as DatasetLayout, OpenOptions, open_sequence_with};
-use anchorreg_rgbd::{FramePair, RgbdError, RgbdFrame};
-use anchorreg::default_model;
 use anchorreg_rgbd::user::frames::{
     DEFAULT_DEPTH_UNITS_PER_METRE, FrameFiles, load_frame, load_sequence_frame,
 };
 use anchorreg_rgbd::user::intrinsics::read_intrinsics;
-use anchorreg::export::ply::PlyOptions;
-use anchorreg::export::report::{
-    CONVENTION, CorrespondenceJson, FrameJson, GroundTruthJson, PairReport,
-};
-use anchorreg::export::trajectory::{rebase, write_tum_trajectory};
-use anchorreg::registrar::{SequenceEdge, pair_count, register_frames};
-use anchorreg::export::{matches, ply};
-use anchorreg_geometry::metrics::median;
 use anchorreg_rgbd::writer::write_atomic;
-use anchorreg::registrar::{Registrar, RegistrarConfig};
+use anchorreg_rgbd::{FramePair, RgbdError, RgbdFrame};
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -160,8 +161,11 @@ pub struct RegisterArgs {
     matches_top: usize,
 }
 
+/// Exit code of a registration that ran but found no pose (see `main`).
+pub const EXIT_NO_POSE: u8 = 3;
+
 /// Runs the command.
-pub fn run(args: &RegisterArgs) -> Result<()> {
+pub fn run(args: &RegisterArgs) -> Result<ExitCode> {
     let clock = Instant::now();
     if args.size < 32 || !args.size.is_multiple_of(16) {
         bail!(
@@ -170,7 +174,7 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
         );
     }
     if args.sequence {
-        return run_sequence(args, clock);
+        return run_sequence(args, clock).map(|()| ExitCode::SUCCESS);
     }
     if args.trajectory.is_some() {
         bail!("--trajectory needs --sequence");
@@ -224,7 +228,18 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
         .with_context(|| format!("cannot write the matches to {}", path.display()))?;
     }
     report.times_s.total = clock.elapsed().as_secs_f64();
-    emit(args.out.as_deref(), &report)
+    emit(args.out.as_deref(), &report)?;
+    Ok(match &result.status {
+        RegistrationStatus::Failed { reason } => {
+            eprintln!("registration failed: {reason}");
+            ExitCode::from(EXIT_NO_POSE)
+        }
+        RegistrationStatus::Degenerate { reason } => {
+            eprintln!("warning: {reason}");
+            ExitCode::SUCCESS
+        }
+        RegistrationStatus::Ok => ExitCode::SUCCESS,
+    })
 }
 
 /// Prints `value` as pretty JSON, or writes it to `out` atomically.
@@ -346,13 +361,19 @@ fn open_dataset(args: &RegisterArgs) -> Result<Sequence> {
         intrinsics: args.intrinsics.clone(),
         depth_units_per_metre: args.depth_scale,
     };
-    open_sequence_with(dir, &options)
-        .with_context(|| format!("cannot open the dataset {} as {:?}", dir.display(), args.layout))
+    open_sequence_with(dir, &options).with_context(|| {
+        format!(
+            "cannot open the dataset {} as {:?}",
+            dir.display(),
+            args.layout
+        )
+    })
 }
 
 /// The JSON summary of a registered sequence.
 #[derive(Serialize)]
 struct SequenceReport {
+    schema_version: u32,
     convention: &'static str,
     trajectory: String,
     origin: String,
@@ -391,7 +412,6 @@ struct SequenceTimes {
     registration: f64,
     total: f64,
 }
-
 
 fn consecutive_errors(estimate: &[Se3], truth: &[Option<Se3>]) -> Option<SequenceErrors> {
     let mut rotation = Vec::new();
@@ -508,6 +528,7 @@ fn run_sequence(args: &RegisterArgs, clock: Instant) -> Result<()> {
         .with_context(|| format!("cannot write the trajectory to {}", trajectory.display()))?;
     eprintln!("wrote {} ({} poses)", trajectory.display(), tum_poses.len());
     let report = SequenceReport {
+        schema_version: REPORT_SCHEMA_VERSION,
         convention: CONVENTION,
         trajectory: trajectory.display().to_string(),
         origin: origin.to_string(),
@@ -516,7 +537,7 @@ fn run_sequence(args: &RegisterArgs, clock: Instant) -> Result<()> {
             .edges
             .iter()
             .map(|e| EdgeJson {
-                edge: *e,
+                edge: e.clone(),
                 source_index: positions[e.i],
                 target_index: positions[e.j],
             })

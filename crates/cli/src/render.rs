@@ -80,9 +80,9 @@ fn is_shared_test_data(dir: &std::path::Path) -> bool {
     let samples = anchorreg_rgbd::samples::samples_root();
     let samples = samples.canonicalize().unwrap_or(samples);
     path.starts_with(&samples)
-        || parts.windows(2).any(|w| {
-            (w[0] == "shared" && w[1] == "data") || (w[0] == "data" && w[1] == "samples")
-        })
+        || parts
+            .windows(2)
+            .any(|w| (w[0] == "shared" && w[1] == "data") || (w[0] == "data" && w[1] == "samples"))
 }
 
 pub fn run(args: Args) -> Result<()> {

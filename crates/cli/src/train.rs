@@ -14,9 +14,11 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anchorreg_trainer::TrainConfig;
 use anchorreg::pipeline::clip::PreparedClip;
-use anchorreg_trainer::train::{ClipSource, StepSeconds, TrainRunOptions, Trainer, run_with_progress};
+use anchorreg_trainer::TrainConfig;
+use anchorreg_trainer::train::{
+    ClipSource, StepSeconds, TrainRunOptions, Trainer, run_with_progress,
+};
 use anyhow::{Context, Result, bail};
 
 /// Trains the self-supervised RGB-D registration network.
@@ -48,7 +50,6 @@ pub struct Args {
     #[arg(long)]
     bench_steps: Option<usize>,
 }
-
 
 fn bench(config: &TrainConfig, steps: usize, device: tch::Device) -> Result<()> {
     if steps < 2 {

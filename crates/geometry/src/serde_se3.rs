@@ -64,7 +64,10 @@ mod tests {
         let json = serde_json::to_value(pose).unwrap();
         assert_eq!(json["matrix"].as_array().unwrap().len(), 4);
         assert!(json["quaternion_xyzw"][3].as_f64().unwrap() >= 0.0);
-        assert_relative_eq!(json["translation_m"][2].as_f64().unwrap(), pose.translation.z);
+        assert_relative_eq!(
+            json["translation_m"][2].as_f64().unwrap(),
+            pose.translation.z
+        );
         let back: Se3 = serde_json::from_value(json).unwrap();
         assert_relative_eq!(back.to_matrix4(), pose.to_matrix4(), epsilon = 1e-12);
     }

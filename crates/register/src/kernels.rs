@@ -245,7 +245,8 @@ impl BridgedOp for SinkhornOp {
         }
         let (m, n) = (scores.shape[0] as usize, scores.shape[1] as usize);
         let problem = SinkhornProblem::new(&scores.data, m, n, inputs[1].data[0]);
-        let output = sinkhorn(&problem, &self.options).map_err(RegisterError::matching("sinkhorn"))?;
+        let output =
+            sinkhorn(&problem, &self.options).map_err(RegisterError::matching("sinkhorn"))?;
         let plan = HostTensor {
             data: output.plan.clone(),
             shape: vec![m as i64 + 1, n as i64 + 1],
@@ -346,7 +347,8 @@ impl BridgedOp for CoherenceOp {
                 reason: "blocks differ in size".into(),
             });
         }
-        let cost = coherence_cost(&self.input(), sigma, &self.blocks).map_err(RegisterError::matching("spatial coherence"))?;
+        let cost = coherence_cost(&self.input(), sigma, &self.blocks)
+            .map_err(RegisterError::matching("spatial coherence"))?;
         let data: Vec<f64> = cost.eta.iter().flatten().copied().collect();
         self.saved = Some((sigma, cost));
         Ok(vec![HostTensor {
@@ -366,8 +368,8 @@ impl BridgedOp for CoherenceOp {
             .chunks(per_block.max(1))
             .map(<[f64]>::to_vec)
             .collect();
-        let grads =
-            coherence_vjp(&self.input(), *sigma, &self.blocks, cost, &grad_eta).map_err(RegisterError::matching("spatial coherence"))?;
+        let grads = coherence_vjp(&self.input(), *sigma, &self.blocks, cost, &grad_eta)
+            .map_err(RegisterError::matching("spatial coherence"))?;
         Ok(vec![HostTensor {
             data: vec![grads.sigma],
             shape: vec![],
@@ -420,7 +422,8 @@ impl BridgedOp for SyncStepOp {
         for (k, &(i, j)) in self.edges.iter().enumerate() {
             let r = Matrix3::from_row_slice(&inputs[0].data[9 * k..9 * k + 9]);
             let t = Vector3::from_column_slice(&inputs[1].data[3 * k..3 * k + 3]);
-            let rotation = So3::from_matrix(r).map_err(RegisterError::geometry("synchronization step"))?;
+            let rotation =
+                So3::from_matrix(r).map_err(RegisterError::geometry("synchronization step"))?;
             pairwise.push(PairwisePose {
                 i,
                 j,

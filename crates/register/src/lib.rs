@@ -42,7 +42,9 @@ pub mod pipeline;
 pub mod registrar;
 
 pub use error::RegisterError;
-pub use registrar::{Correspondence, Registrar, RegistrarConfig, Registration, RegistrationTimes};
+pub use registrar::{
+    Correspondence, Registrar, RegistrarConfig, Registration, RegistrationStatus, RegistrationTimes,
+};
 
 /// The README's Rust examples, compiled and run as doc tests of this crate.
 #[cfg(doctest)]

@@ -39,11 +39,11 @@ use crate::eval::{
 use anchorreg::registrar::{Registrar, RegistrarConfig};
 use anchorreg_rgbd::writer::write_atomic;
 
-use crate::train::checkpoint;
-use anchorreg_rgbd::loaders::discover::open_dataset;
 use crate::progress::{NoProgress, Progress};
+use crate::train::checkpoint;
 use crate::train::log::read_steps;
 use crate::train::{TrainRunOptions, run};
+use anchorreg_rgbd::loaders::discover::open_dataset;
 
 /// Default training steps per variant: about 4 minutes of the CPU preset on 2 idle cores
 /// (about 2 s per full step, about 1 s during the anchor warm-up), so that the nine

@@ -88,7 +88,9 @@ impl TrainerError {
     }
 
     /// Wraps a geometry error with the operation that met it.
-    pub fn geometry(op: impl Into<String>) -> impl FnOnce(anchorreg_geometry::GeometryError) -> Self {
+    pub fn geometry(
+        op: impl Into<String>,
+    ) -> impl FnOnce(anchorreg_geometry::GeometryError) -> Self {
         let op = op.into();
         move |source| Self::Geometry { op, source }
     }

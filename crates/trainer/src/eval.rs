@@ -24,11 +24,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::TrainerError;
 use crate::baselines::{forward, method_name};
-use anchorreg::bridge::Tape;
 use crate::config::TrainConfig;
+use crate::train::checkpoint;
+use anchorreg::bridge::Tape;
 use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg::registrar::{Registrar, Registration};
-use crate::train::checkpoint;
 
 /// Correspondences evaluated per pair (the most confident; all where fewer).
 pub const CORRESPONDENCES_PER_PAIR: usize = 500;
@@ -88,6 +88,9 @@ pub struct EvalSummary {
     /// Pairs on which the method produced no pose (counted as the identity).
     #[serde(default)]
     pub failures: usize,
+    /// Those pairs, `i-j` (with the sequence where there are several) and the reason.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub failed_pairs: Vec<String>,
 }
 
 /// Points of a frame (every valid pixel, subsampled by `stride`) in its camera.
@@ -187,11 +190,18 @@ fn estimate(
         }
     };
     match outcome {
-        Ok((pose, registration)) => Ok(Estimate {
-            pose,
-            registration,
-            failed: None,
-        }),
+        Ok((pose, registration)) => {
+            // A registration without a pose is a failure of the method, not an estimate.
+            let failed = registration
+                .as_ref()
+                .filter(|r| r.status.is_failed())
+                .map(|r| format!("registration failed: {}", r.status.reason().unwrap_or("")));
+            Ok(Estimate {
+                pose,
+                registration,
+                failed,
+            })
+        }
         Err(e) if e.is_method_failure() => Ok(Estimate {
             pose: Se3::identity(),
             registration: None,
@@ -306,7 +316,8 @@ fn score(
         registration,
         failed,
     } = estimate;
-    let error: PoseError = pose_error(&estimate, truth).map_err(TrainerError::geometry("metrics"))?;
+    let error: PoseError =
+        pose_error(&estimate, truth).map_err(TrainerError::geometry("metrics"))?;
     let chamfer_m = aligned_chamfer_distance(&cloud(source, 4), &cloud(target, 4), &estimate)
         .ok()
         .map(|c| c.symmetric);
@@ -399,6 +410,16 @@ pub fn summarize_records(
         seconds_per_pair: records.iter().map(|r| r.seconds).sum::<f64>()
             / records.len().max(1) as f64,
         failures: records.iter().filter(|r| r.failed.is_some()).count(),
+        failed_pairs: records
+            .iter()
+            .filter_map(|r| {
+                let why = r.failed.as_ref()?;
+                Some(match &r.sequence {
+                    Some(sequence) => format!("{sequence} {}-{}: {why}", r.i, r.j),
+                    None => format!("{}-{}: {why}", r.i, r.j),
+                })
+            })
+            .collect(),
     })
 }
 
@@ -447,6 +468,18 @@ pub fn markdown_tables(summaries: &[EvalSummary]) -> String {
             cells(s.inliers_3d_percent),
             cells(s.inliers_2d_percent)
         ));
+    }
+    let failed: Vec<String> = summaries
+        .iter()
+        .flat_map(|s| {
+            s.failed_pairs
+                .iter()
+                .map(move |p| format!("- {}: {p}\n", s.method))
+        })
+        .collect();
+    if !failed.is_empty() {
+        out.push_str("\nFailed pairs (counted as the identity pose):\n\n");
+        out.extend(failed);
     }
     out
 }
@@ -622,6 +655,9 @@ mod tests {
         let back: Vec<EvalSummary> = serde_json::from_str(&json).unwrap();
         assert_eq!(back[0].pose, summary.pose);
         assert_eq!(back[0].failures, 1);
+        // The failed pair is listed with its reason, in the JSON and in the tables.
+        assert_eq!(back[0].failed_pairs, ["scene-0000 20-40: kernel"]);
+        assert!(markdown_tables(&back).contains("- ours: scene-0000 20-40: kernel"));
         let json = serde_json::to_string(&records).unwrap();
         let back: Vec<PairRecord> = serde_json::from_str(&json).unwrap();
         assert_eq!(back[1].failed.as_deref(), Some("kernel"));

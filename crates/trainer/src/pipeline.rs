@@ -11,10 +11,10 @@ use anchorreg_network::FeatureNetwork;
 use tch::{Kind, Tensor};
 
 use crate::TrainerError;
-use anchorreg::bridge::Tape;
 use crate::config::TrainConfig;
-use anchorreg::kernels::SyncStepOp;
 use crate::losses::{CycleEstimate, cycle_consistency_loss, sequence_weight};
+use anchorreg::bridge::Tape;
+use anchorreg::kernels::SyncStepOp;
 use anchorreg::pipeline::anchors::{
     Anchors, coarse_matching, extract_anchors, inner as inner_block, poses_from_anchors,
     refine_anchors,

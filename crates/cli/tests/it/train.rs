@@ -8,7 +8,8 @@ use anchorreg_trainer::train::checkpoint;
 use anchorreg_trainer::train::log::read_steps;
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("anchorreg-cli-train-{name}-{}", std::process::id()));
+    let dir =
+        std::env::temp_dir().join(format!("anchorreg-cli-train-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir

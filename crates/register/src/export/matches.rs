@@ -18,9 +18,9 @@ use anchorreg_rgbd::RgbdFrame;
 use image::ImageEncoder;
 use image::codecs::png::PngEncoder;
 
-use anchorreg_rgbd::writer::write_atomic;
 use crate::RegisterError;
 use crate::registrar::Correspondence;
+use anchorreg_rgbd::writer::write_atomic;
 
 /// An 8-bit RGB canvas, row-major.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -14,8 +14,8 @@ use std::path::Path;
 use anchorreg_geometry::Se3;
 use anchorreg_rgbd::RgbdFrame;
 
-use anchorreg_rgbd::writer::write_atomic;
 use crate::RegisterError;
+use anchorreg_rgbd::writer::write_atomic;
 
 /// Settings of [`aligned_clouds`].
 #[derive(Debug, Clone, Copy, PartialEq)]

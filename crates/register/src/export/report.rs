@@ -2,7 +2,9 @@
 //!
 //! ```json
 //! {
+//!   "schema_version": 1,
 //!   "convention": "T_ij maps source-camera points into the target camera: x_target = T_ij * x_source",
+//!   "status": "ok",            // or "degenerate" / "failed", with a "reason"
 //!   "t_ij": {
 //!     "matrix": [[r00, r01, r02, tx], [..], [..], [0, 0, 0, 1]],
 //!     "quaternion_xyzw": [qx, qy, qz, qw],
@@ -25,7 +27,11 @@ use anchorreg_geometry::metrics::pose_error;
 use serde::{Deserialize, Serialize};
 
 use crate::RegisterError;
-use crate::registrar::{Correspondence, Registration, RegistrationTimes};
+use crate::registrar::{Correspondence, Registration, RegistrationStatus, RegistrationTimes};
+
+/// The version of the report's layout: raised whenever a field changes meaning or goes
+/// away (a new field keeps it).
+pub const REPORT_SCHEMA_VERSION: u32 = 1;
 
 /// The sentence every report carries, so that a reader never guesses the direction.
 pub const CONVENTION: &str =
@@ -107,8 +113,14 @@ impl GroundTruthJson {
 /// The report of one registration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PairReport {
+    /// [`REPORT_SCHEMA_VERSION`].
+    pub schema_version: u32,
     /// [`CONVENTION`].
     pub convention: String,
+    /// How the pose was reached (`ok`, `degenerate` or `failed`, with the reason); a
+    /// failed registration's `t_ij` is the identity and no estimate.
+    #[serde(flatten)]
+    pub status: RegistrationStatus,
     /// The source frame `i`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<FrameJson>,
@@ -168,7 +180,9 @@ impl PairReport {
     /// times are left for the caller to fill.
     pub fn new(registration: &Registration) -> Self {
         Self {
+            schema_version: REPORT_SCHEMA_VERSION,
             convention: CONVENTION.to_string(),
+            status: registration.status.clone(),
             source: None,
             target: None,
             t_ij: registration.t_ij,

@@ -13,8 +13,8 @@ use anchorreg_geometry::Se3;
 use anchorreg_geometry::TumPose;
 use anchorreg_geometry::quaternion::format_tum_trajectory;
 
-use anchorreg_rgbd::writer::write_atomic;
 use crate::RegisterError;
+use anchorreg_rgbd::writer::write_atomic;
 
 /// The poses moved so that the first one becomes `first`: `T_wc_k -> first *
 /// inv(T_wc_0) * T_wc_k` (relative poses are unchanged).
@@ -129,5 +129,4 @@ mod tests {
         ));
         assert!(!path.exists());
     }
-
 }

@@ -122,8 +122,8 @@ pub fn extract_anchors(
         .collect();
     let mut options = MultiMatchOptions::new(universe.min(*sizes.iter().min().unwrap_or(&1)));
     options.seed = seed;
-    let matching =
-        multi_match_dense(&sizes, &pairs, Sparsify::default(), &options).map_err(RegisterError::matching("multi-matching"))?;
+    let matching = multi_match_dense(&sizes, &pairs, Sparsify::default(), &options)
+        .map_err(RegisterError::matching("multi-matching"))?;
 
     let mut members: Vec<Vec<Option<usize>>> = vec![vec![None; views]; matching.universe_size];
     for (frame, assignment) in matching.assignments.iter().enumerate() {

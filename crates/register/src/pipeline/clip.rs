@@ -156,10 +156,7 @@ impl PreparedClip {
                 .collect::<Vec<_>>(),
             0,
         );
-        let gt_poses = frames
-            .iter()
-            .map(|f| f.pose)
-            .collect::<Option<Vec<_>>>();
+        let gt_poses = frames.iter().map(|f| f.pose).collect::<Option<Vec<_>>>();
         Ok(Self {
             images: Tensor::stack(&images, 0)
                 .to_kind(Kind::Float)

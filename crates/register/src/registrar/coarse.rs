@@ -75,13 +75,13 @@ pub(super) fn coarse_matches(
         std::mem::take(&mut scratch.plan),
     )
     .map_err(RegisterError::matching("coarse sinkhorn"))?;
-    let mut matches: Vec<(usize, usize, f64)> = mutual_best_augmented(&plan.plan, m, n, cfg.match_threshold)
-        .into_iter()
-        .filter(|&(r, s, _)| qi.valid[r] && qj.valid[s])
-        .collect();
+    let mut matches: Vec<(usize, usize, f64)> =
+        mutual_best_augmented(&plan.plan, m, n, cfg.match_threshold)
+            .into_iter()
+            .filter(|&(r, s, _)| qi.valid[r] && qj.valid[s])
+            .collect();
     scratch.plan = plan.plan;
     matches.sort_by(|a, b| b.2.total_cmp(&a.2));
     matches.truncate(cfg.max_matches);
     Ok(matches)
 }
-

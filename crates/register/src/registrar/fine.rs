@@ -45,7 +45,10 @@ fn to_original(frame: &RgbdFrame, grid: usize, u: f64, v: f64) -> [f64; 2] {
 impl Registrar {
     /// The anchors of the distance embedding and of the inner iterations: the strongest
     /// `max_embedding_anchors` coarse matches.
-    pub(super) fn anchor_matches<'m>(&self, matches: &'m [(usize, usize, f64)]) -> &'m [(usize, usize, f64)] {
+    pub(super) fn anchor_matches<'m>(
+        &self,
+        matches: &'m [(usize, usize, f64)],
+    ) -> &'m [(usize, usize, f64)] {
         &matches[..matches.len().min(self.config.max_embedding_anchors)]
     }
 
@@ -81,8 +84,7 @@ impl Registrar {
         prepared: &'a PreparedClip,
         anchors: &'a Tensor,
     ) -> Option<AnchorGeometry<'a>> {
-        net
-            .attention()
+        net.attention()
             .uses_distance_embedding()
             .then_some(AnchorGeometry {
                 points: &prepared.half_points,
@@ -263,5 +265,4 @@ impl Registrar {
         out.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
         Ok(out)
     }
-
 }

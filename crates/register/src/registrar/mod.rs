@@ -52,6 +52,7 @@ use serde::{Deserialize, Serialize};
 use crate::RegisterError;
 use crate::pipeline::clip::PreparedClip;
 use coarse::{CoarseScratch, coarse_matches};
+use pose::PoseEstimate;
 
 /// Settings of the test-time path.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -144,9 +145,47 @@ pub struct RegistrationTimes {
     pub pose: f64,
 }
 
+/// How a registration reached its pose.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum RegistrationStatus {
+    /// Every stage ran as designed.
+    Ok,
+    /// A pose was estimated, but a refinement stage fell back (a robust re-weighting or an
+    /// inner iteration found no pose and the previous one was kept): usable, with care.
+    Degenerate {
+        /// What fell back.
+        reason: String,
+    },
+    /// No pose could be estimated (too few or degenerate correspondences): `t_ij` is the
+    /// identity with confidence 0 and must not be used.
+    Failed {
+        /// Why.
+        reason: String,
+    },
+}
+
+impl RegistrationStatus {
+    /// Whether no pose was estimated.
+    pub fn is_failed(&self) -> bool {
+        matches!(self, Self::Failed { .. })
+    }
+
+    /// The reason of a degenerate or failed registration.
+    pub fn reason(&self) -> Option<&str> {
+        match self {
+            Self::Ok => None,
+            Self::Degenerate { reason } | Self::Failed { reason } => Some(reason),
+        }
+    }
+}
+
 /// The result of registering a source frame `i` to a target frame `j`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Registration {
+    /// How the pose was reached; [`RegistrationStatus::Failed`] means `t_ij` is not an
+    /// estimate.
+    pub status: RegistrationStatus,
     /// `T_ij`, mapping source-camera points into the target camera.
     pub t_ij: Se3,
     /// The correspondences the pose rests on, most confident first.
@@ -348,15 +387,25 @@ impl Registrar {
             .into_iter()
             .filter(|c| c.confidence >= cfg.min_confidence)
             .collect();
-        let (mut pose, confidence, inlier_fraction) = self.pose(&kept);
+        let PoseEstimate {
+            mut pose,
+            confidence,
+            inlier_fraction,
+            mut status,
+        } = self.pose(&kept);
         times.pose = clock.elapsed().as_secs_f64();
 
-        if let (true, Some(fine)) = (cfg.inner_iterations > 0, &fine) {
+        if let (true, Some(fine), false) = (cfg.inner_iterations > 0, &fine, status.is_failed()) {
             let clock = Instant::now();
-            pose = self.inner_iterations(net, &prepared, fine, &matches, pose)?;
+            let (refined, stopped) = self.inner_iterations(net, &prepared, fine, &matches, pose)?;
+            pose = refined;
+            if let (Some(reason), RegistrationStatus::Ok) = (stopped, &status) {
+                status = RegistrationStatus::Degenerate { reason };
+            }
             times.inner = clock.elapsed().as_secs_f64();
         }
         Ok(Registration {
+            status,
             t_ij: pose,
             correspondences: kept,
             confidence,
@@ -364,5 +413,4 @@ impl Registrar {
             times,
         })
     }
-
 }

@@ -8,7 +8,7 @@ use anchorreg_network::FeatureNetwork;
 use nalgebra::{Point2, Point3};
 use tch::Tensor;
 
-use super::{Correspondence, Registrar};
+use super::{Correspondence, Registrar, RegistrationStatus};
 use crate::RegisterError;
 use crate::bridge::Tape;
 use crate::pipeline::anchors::Anchors;
@@ -21,6 +21,14 @@ pub const INNER_SINKHORN_ITERATIONS: usize = 20;
 /// Scale (px) of the Sampson error in the geometric cost of the inner iterations (the
 /// training configuration's `geometric_scale_px`).
 pub const INNER_GEOMETRIC_SCALE_PX: f64 = 2.0;
+/// The pose of the correspondences, with its confidence and how it was reached.
+pub(super) struct PoseEstimate {
+    pub(super) pose: Se3,
+    pub(super) confidence: f64,
+    pub(super) inlier_fraction: f64,
+    pub(super) status: RegistrationStatus,
+}
+
 impl Registrar {
     /// Beyond the paper: the training-time inner iterations on the pair, started from the
     /// paper's pose `t_ij`. The anchor matches play the role of the anchors (their cell
@@ -28,8 +36,8 @@ impl Registrar {
     /// `w x w` window problems around them with the spatial-coherence and geometric costs
     /// under the current pose, solves them with Sinkhorn, and updates the pose by weighted
     /// Kabsch and the GRU step ([`match_pair`], [`update_pose`]). With two frames the
-    /// synchronization step is the identity. Stops early (keeping the last pose) where a
-    /// step yields no window or a non-finite pose.
+    /// synchronization step is the identity. Stops early (keeping the last pose, and saying
+    /// why) where a step yields no window or a non-finite pose.
     pub(super) fn inner_iterations(
         &self,
         net: &FeatureNetwork,
@@ -37,7 +45,7 @@ impl Registrar {
         fine: &Tensor,
         matches: &[(usize, usize, f64)],
         t_ij: Se3,
-    ) -> Result<Se3, RegisterError> {
+    ) -> Result<(Se3, Option<String>), RegisterError> {
         let (qi, qj) = (&prepared.quarter[0], &prepared.quarter[1]);
         let centre = |grid: &PointGrid, cell: usize| {
             let (cu, cv) = ((cell % grid.width) as f64, (cell / grid.width) as f64);
@@ -75,7 +83,14 @@ impl Registrar {
         let mut hidden = gru.initial_hidden(1);
         let mut tape = Tape::new();
         let mut current = t_ij;
-        for _ in 0..self.config.inner_iterations {
+        for iteration in 0..self.config.inner_iterations {
+            let stopped = |why: &str| {
+                format!(
+                    "inner iteration {} of {}: {why}; the pose of the iteration before is kept",
+                    iteration + 1,
+                    self.config.inner_iterations
+                )
+            };
             let Some(pair) = match_pair(
                 &mut tape,
                 fine,
@@ -87,23 +102,23 @@ impl Registrar {
                 &settings,
             )?
             else {
-                break;
+                return Ok((current, Some(stopped("no window with depth"))));
             };
             let Some((r, t)) = update_pose(&mut tape, gru, &mut hidden, &pair, &current, true)?
             else {
-                break;
+                return Ok((current, Some(stopped("the weighted Kabsch found no pose"))));
             };
             match to_se3(&r, &t) {
                 Ok(pose) if pose.translation.iter().all(|v| v.is_finite()) => current = pose,
-                _ => break,
+                _ => return Ok((current, Some(stopped("a non-finite pose")))),
             }
         }
-        Ok(current)
+        Ok((current, None))
     }
 
-    /// Weighted Kabsch and the pose confidence; the identity with zero confidence where
-    /// the correspondences cannot fix a pose.
-    pub(super) fn pose(&self, correspondences: &[Correspondence]) -> (Se3, f64, f64) {
+    /// Weighted Kabsch and the pose confidence; the identity with zero confidence and
+    /// [`RegistrationStatus::Failed`] where the correspondences cannot fix a pose.
+    pub(super) fn pose(&self, correspondences: &[Correspondence]) -> PoseEstimate {
         let src: Vec<Point3<f64>> = correspondences
             .iter()
             .map(|c| Point3::from(c.source_point))
@@ -116,12 +131,26 @@ impl Registrar {
             .iter()
             .map(|c| c.confidence.max(1e-9))
             .collect();
-        let Ok(solution) = kabsch(&src, &dst, &weights) else {
-            return (Se3::identity(), 0.0, 0.0);
+        let solution = match kabsch(&src, &dst, &weights) {
+            Ok(solution) => solution,
+            Err(e) => {
+                return PoseEstimate {
+                    pose: Se3::identity(),
+                    confidence: 0.0,
+                    inlier_fraction: 0.0,
+                    status: RegistrationStatus::Failed {
+                        reason: format!(
+                            "weighted Kabsch on {} correspondences: {e}",
+                            correspondences.len()
+                        ),
+                    },
+                };
+            }
         };
+        let mut status = RegistrationStatus::Ok;
         let mut pose = solution.pose;
         let tau = self.config.inlier_threshold_m.max(1e-6);
-        for _ in 0..self.config.robust_iterations {
+        for round in 0..self.config.robust_iterations {
             let robust: Vec<f64> = src
                 .iter()
                 .zip(&dst)
@@ -133,7 +162,15 @@ impl Registrar {
                 .collect();
             match kabsch(&src, &dst, &robust) {
                 Ok(solution) => pose = solution.pose,
-                Err(_) => break,
+                Err(e) => {
+                    status = RegistrationStatus::Degenerate {
+                        reason: format!(
+                            "robust re-weighting {}: {e}; the previous pose is kept",
+                            round + 1
+                        ),
+                    };
+                    break;
+                }
             }
         }
         let (mut inlier_mass, mut total, mut inliers) = (0.0, 0.0, 0usize);
@@ -149,7 +186,11 @@ impl Registrar {
         } else {
             0.0
         };
-        (pose, fraction * (inliers as f64 / 30.0).min(1.0), fraction)
+        PoseEstimate {
+            pose,
+            confidence: fraction * (inliers as f64 / 30.0).min(1.0),
+            inlier_fraction: fraction,
+            status,
+        }
     }
-
 }

@@ -19,11 +19,11 @@ use anchorreg_geometry::sync::{PairwisePose, SyncOptions, synchronize};
 use anchorreg_rgbd::RgbdFrame;
 use serde::Serialize;
 
-use super::Registrar;
+use super::{Registrar, RegistrationStatus};
 use crate::RegisterError;
 
 /// One registered pair of a sequence.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SequenceEdge {
     /// Source position in the frame list.
     pub i: usize,
@@ -32,6 +32,10 @@ pub struct SequenceEdge {
     /// `T_ij`, mapping camera-`i` points into camera `j`.
     #[serde(skip)]
     pub t_ij: Se3,
+    /// How the pair's pose was reached; a failed pair enters the synchronization with the
+    /// identity at the smallest weight (consecutive pairs) or not at all.
+    #[serde(flatten)]
+    pub status: RegistrationStatus,
     /// Pose confidence of the pair.
     pub confidence: f64,
     /// Inlier fraction of the pair.
@@ -97,6 +101,7 @@ pub fn register_frames(
                 i: *i,
                 j,
                 t_ij: r.t_ij,
+                status: r.status.clone(),
                 confidence: r.confidence,
                 inlier_fraction: r.inlier_fraction,
                 correspondences: r.correspondences.len(),

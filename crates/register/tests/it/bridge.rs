@@ -1,9 +1,9 @@
 //! The bridge against pure libtorch autograd on chains of tch and bridged ops.
 
-use anchorreg_matching::sinkhorn::SinkhornOptions;
-use anchorreg::kernels::{KabschOp, RetractOp, SinkhornOp};
 use anchorreg::RegisterError;
 use anchorreg::bridge::{BridgedOp, HostTensor, Tape};
+use anchorreg::kernels::{KabschOp, RetractOp, SinkhornOp};
+use anchorreg_matching::sinkhorn::SinkhornOptions;
 use approx::assert_relative_eq;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

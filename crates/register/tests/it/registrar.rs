@@ -1,10 +1,12 @@
 //! The test-time registration path on rendered frames and on degenerate input.
 
+use anchorreg::RegisterError;
+use anchorreg::export::report::{PairReport, REPORT_SCHEMA_VERSION};
+use anchorreg::{Registrar, RegistrarConfig, RegistrationStatus};
+use anchorreg_geometry::metrics::pose_error;
 use anchorreg_network::{FeatureNetwork, NetworkConfig};
 use anchorreg_rgbd::RgbdFrame;
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
-use anchorreg::RegisterError;
-use anchorreg::{Registrar, RegistrarConfig};
 
 fn frames() -> (RgbdFrame, RgbdFrame) {
     let settings = RenderSettings::square(128).unwrap();
@@ -67,16 +69,85 @@ fn a_frame_without_valid_depth_is_a_clear_error() {
 }
 
 #[test]
-fn a_blank_image_gives_a_finite_low_confidence_result_or_an_error() {
+fn a_blank_image_gets_a_lower_confidence_than_the_textured_pair() {
+    // The default model: an untrained network's confidences carry no meaning.
+    let registrar = anchorreg::default_model::registrar(RegistrarConfig::default()).unwrap();
     let (source, mut target) = frames();
+    let textured = registrar.register(&source, &target).unwrap();
     target.color.iter_mut().for_each(|c| *c = 128);
-    match registrar().register(&source, &target) {
-        Ok(result) => {
-            assert!(result.confidence.is_finite() && result.confidence <= 1.0);
-            assert!(result.t_ij.to_matrix4().iter().all(|v| v.is_finite()));
-        }
-        Err(e) => assert!(!e.to_string().is_empty()),
+    let blank = registrar.register(&source, &target).unwrap();
+    eprintln!(
+        "confidence: textured {:.3}, blank {:.3} ({:?})",
+        textured.confidence, blank.confidence, blank.status
+    );
+    assert!(blank.t_ij.to_matrix4().iter().all(|v| v.is_finite()));
+    // Appearance gone, the confidence drops; what confidence is left is earned by the
+    // depth (the distance embedding), so the pose it vouches for must still be roughly
+    // right (measured: confidence 0.98 textured, 0.58 blank at 5.6 deg / 7.1 cm).
+    assert!(
+        blank.confidence < 0.8 * textured.confidence,
+        "blank {} against textured {}",
+        blank.confidence,
+        textured.confidence
+    );
+    let truth = source.ground_truth_to(&target).unwrap();
+    let error = pose_error(&blank.t_ij, &truth).unwrap();
+    eprintln!("blank: {error:?}");
+    if blank.confidence > 0.3 {
+        assert!(
+            error.rotation_deg < 10.0 && error.translation_cm < 20.0,
+            "confidence {} for {error:?}",
+            blank.confidence
+        );
     }
+}
+
+#[test]
+fn no_correspondence_left_is_a_failed_registration_not_an_identity_estimate() {
+    let (source, target) = frames();
+    let config = RegistrarConfig {
+        // No correspondence reaches a confidence above 1.
+        min_confidence: 1.5,
+        ..RegistrarConfig::default()
+    };
+    let net = FeatureNetwork::with_seed(&NetworkConfig::default(), tch::Device::Cpu, 0).unwrap();
+    let result = Registrar::new(net, config)
+        .register(&source, &target)
+        .unwrap();
+    match &result.status {
+        RegistrationStatus::Failed { reason } => {
+            assert!(
+                reason.contains("weighted Kabsch on 0 correspondences"),
+                "{reason}"
+            )
+        }
+        other => panic!("expected a failed registration, got {other:?}"),
+    }
+    assert_eq!(result.confidence, 0.0);
+    assert!(result.correspondences.is_empty());
+    let report = serde_json::to_value(PairReport::new(&result)).unwrap();
+    assert_eq!(report["status"], "failed");
+    assert_eq!(report["schema_version"], REPORT_SCHEMA_VERSION);
+    assert!(report["reason"].as_str().unwrap().contains("Kabsch"));
+}
+
+#[test]
+fn registrations_from_several_threads_equal_those_one_after_another() {
+    let (source, target) = frames();
+    let registrar = registrar();
+    let matrix = |r: anchorreg::Registration| r.t_ij.to_matrix4();
+    let sequential: Vec<_> = (0..3)
+        .map(|_| matrix(registrar.register(&source, &target).unwrap()))
+        .collect();
+    let parallel: Vec<_> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..3)
+            .map(|_| scope.spawn(|| matrix(registrar.register(&source, &target).unwrap())))
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    // Bit for bit: the threads take turns on the network and the coarse buffers.
+    assert_eq!(sequential, parallel);
+    assert!(sequential.windows(2).all(|w| w[0] == w[1]));
 }
 
 #[test]

@@ -24,13 +24,13 @@ use tch::{Kind, Tensor};
 use super::{Edge, GT_DEPTH_TOLERANCE, all_pairs, method_name, pair_from_absolute};
 use super::{absolute_from_pairs, relative_from_absolute, synchronize_edges};
 use crate::TrainerError;
-use anchorreg::bridge::Tape;
 use crate::config::{Method, TrainConfig};
 use crate::losses::sequence_weight;
+use crate::pipeline::{StageTimes, StepOutput};
+use anchorreg::bridge::Tape;
 use anchorreg::pipeline::anchors::{Anchors, poses_from_anchors};
 use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg::pipeline::inner::{PixelSettings, kabsch_pose, match_pair, to_se3};
-use crate::pipeline::{StageTimes, StepOutput};
 
 /// Samples up to `count` anchors visible in every frame of `clip` from its ground-truth
 /// poses (see the module docs), in a random order seeded by `seed`.

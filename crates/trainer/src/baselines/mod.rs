@@ -16,12 +16,12 @@ use anchorreg_geometry::sync::{PairwisePose, SyncOptions, synchronize};
 use tch::Tensor;
 
 use crate::TrainerError;
-use anchorreg::bridge::Tape;
 use crate::config::{Method, TrainConfig};
+use crate::pipeline::{self, StepOutput};
+use anchorreg::bridge::Tape;
 use anchorreg::kernels::SyncStepOp;
 use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg::pipeline::inner::{PairMatch, to_se3};
-use crate::pipeline::{self, StepOutput};
 use anchorreg_network::FeatureNetwork;
 
 /// Most pixels per view that enter the nearest-neighbour matching (a regular stride over

@@ -31,13 +31,13 @@ use super::{
     all_pairs, pair_from_absolute, relative_from_absolute, synchronize_edges,
 };
 use crate::TrainerError;
-use anchorreg::bridge::Tape;
 use crate::config::{Method, TrainConfig};
-use anchorreg::kernels::{KabschOp, RetractOp};
 use crate::losses::sequence_weight;
+use crate::pipeline::{StageTimes, StepOutput};
+use anchorreg::bridge::Tape;
+use anchorreg::kernels::{KabschOp, RetractOp};
 use anchorreg::pipeline::clip::{PointGrid, PreparedClip};
 use anchorreg::pipeline::inner::{PairMatch, from_se3, to_se3};
-use crate::pipeline::{StageTimes, StepOutput};
 
 /// Valid-depth pixels of `grid` on the coarsest regular stride that keeps at most `max`
 /// of them.

@@ -44,7 +44,6 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainerError + '_ {
     }
 }
 
-
 /// The name of the first variable holding a NaN or infinity, if any.
 pub fn first_non_finite(variables: &[(String, Tensor)]) -> Option<String> {
     variables

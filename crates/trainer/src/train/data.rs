@@ -17,8 +17,8 @@
 
 use std::path::Path;
 
-use anchorreg_rgbd::loaders::{Sequence, threedmatch};
 use anchorreg_rgbd::loaders::discover::open_dataset;
+use anchorreg_rgbd::loaders::{Sequence, threedmatch};
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence, scene_seed};
 use anchorreg_rgbd::sampling::{ClipRef, ClipSampler};
 use anchorreg_rgbd::writer::RenderManifest;

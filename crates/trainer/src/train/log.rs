@@ -149,4 +149,3 @@ pub fn read_steps(path: &Path) -> Result<Vec<StepRecord>, TrainerError> {
         })
         .collect()
 }
-

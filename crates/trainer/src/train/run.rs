@@ -27,9 +27,9 @@ use super::log::{JsonLines, StepRecord, read_steps};
 use super::plot::write_loss_plot;
 use super::step::Trainer;
 use super::validate::{ValidationRecord, validate};
-use crate::progress::{NoProgress, Progress};
 use crate::TrainerError;
 use crate::config::TrainConfig;
+use crate::progress::{NoProgress, Progress};
 use anchorreg::pipeline::clip::PreparedClip;
 
 /// The name of the stop file in a run directory.

@@ -22,10 +22,10 @@ use super::checkpoint::{self, TrainState, first_non_finite};
 use super::log::{StepRecord, StepSeconds, finite};
 use crate::adam::Adam;
 use crate::baselines::forward;
-use anchorreg::bridge::Tape;
 use crate::config::TrainConfig;
-use anchorreg::pipeline::clip::PreparedClip;
 use crate::{TrainerError, pipeline};
+use anchorreg::bridge::Tape;
+use anchorreg::pipeline::clip::PreparedClip;
 
 /// The libtorch seed of training step `step` of a run seeded with `seed`.
 pub fn step_seed(seed: u64, step: usize) -> i64 {

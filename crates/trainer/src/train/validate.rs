@@ -9,8 +9,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::TrainerError;
 use crate::baselines::forward;
-use anchorreg::bridge::Tape;
 use crate::config::TrainConfig;
+use anchorreg::bridge::Tape;
 use anchorreg::pipeline::clip::PreparedClip;
 
 /// Median and mean rotation (degrees) and translation (centimetres) errors.

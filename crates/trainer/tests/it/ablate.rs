@@ -2,7 +2,6 @@
 //! SyncMatch baseline) train two steps each at 64x64, are evaluated on a rendered held-out
 //! set, and a second run resumes without training or evaluating again.
 
-
 use std::path::PathBuf;
 
 use crate::common::tiny_config;

@@ -4,14 +4,14 @@
 use anchorreg_geometry::Se3;
 use anchorreg_matching::ratio::ratio_matches;
 
+use crate::common::rendered_clip;
+use anchorreg::bridge::Tape;
 use anchorreg_network::{FeatureNetwork, NetworkConfig};
 use anchorreg_trainer::baselines::gt_anchors::sample_gt_anchors;
 use anchorreg_trainer::baselines::ratio::ratio_top_k;
 use anchorreg_trainer::baselines::{self, GT_DEPTH_TOLERANCE};
-use anchorreg::bridge::Tape;
 use anchorreg_trainer::{Method, TrainConfig, TrainerError};
 use approx::assert_relative_eq;
-use crate::common::rendered_clip;
 use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -73,25 +73,25 @@ mod forward_and_backward {
 
     #[test]
     fn syncmatch_trains_the_backbone_and_the_attention_through_the_ratio_weights() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         forward_backward(Method::SyncMatch, &["conv1", "attention"]);
     }
 
     #[test]
     fn syncmatch_pe_also_trains_the_pose_gru() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         forward_backward(Method::SyncMatchPe, &["conv1", "attention", "pose_gru"]);
     }
 
     #[test]
     fn syncmatch_gc_trains_the_backbone() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         forward_backward(Method::SyncMatchGc, &["conv1", "attention"]);
     }
 
     #[test]
     fn syncmatch_de_sc_trains_the_embedding_and_the_matching_scalars() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         forward_backward(
             Method::SyncMatchDeSc,
             &[
@@ -106,7 +106,7 @@ mod forward_and_backward {
 
     #[test]
     fn the_paper_method_goes_through_the_same_entry_point() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         let mut config = tiny_config(Method::Ours);
         config.pipeline.anchor_warmup_steps = 1000;
         let clip = rendered_clip(&config);
@@ -123,7 +123,7 @@ mod ground_truth_anchors {
 
     #[test]
     fn every_anchor_is_seen_in_every_frame_and_agrees_with_the_gt_pose() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         let config = tiny_config(Method::SyncMatchDeSc);
         let clip = rendered_clip(&config);
         let gt = clip.gt_poses.clone().unwrap();
@@ -149,7 +149,7 @@ mod ground_truth_anchors {
 
     #[test]
     fn a_wrong_pose_finds_fewer_consistent_anchors() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         let config = tiny_config(Method::SyncMatchDeSc);
         let mut clip = rendered_clip(&config);
         let right = sample_gt_anchors(&clip, 10_000, GT_DEPTH_TOLERANCE, 1)
@@ -171,7 +171,7 @@ mod without_ground_truth {
 
     #[test]
     fn syncmatch_runs_and_de_sc_names_itself_in_the_error() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         let config = tiny_config(Method::SyncMatch);
         let mut clip = rendered_clip(&config);
         clip.gt_poses = None;
@@ -198,7 +198,7 @@ mod networks {
 
     #[test]
     fn syncmatch_runs_on_a_network_without_the_embedding_and_de_sc_refuses_it() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         let config = tiny_config(Method::SyncMatch);
         let clip = rendered_clip(&config);
         let net =
@@ -225,7 +225,7 @@ mod modes {
 
     #[test]
     fn the_geometric_cost_and_the_pose_block_change_the_loss() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         let clip = rendered_clip(&tiny_config(Method::SyncMatch));
         let net = network();
         let run = |method: Method| {
@@ -250,7 +250,7 @@ mod ratio {
 
     #[test]
     fn the_libtorch_weights_agree_with_the_matching_crate() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let (n, m, d) = (40, 30, 8);
         let mut unit = |rows: usize| {
@@ -280,7 +280,7 @@ mod ratio {
 
     #[test]
     fn the_weights_carry_the_gradient_of_the_scores() {
-    let _generator = crate::common::lock_generator();
+        let _generator = crate::common::lock_generator();
         let scores = Tensor::from_slice(&[0.9f32, 0.1, 0.5, 0.2, 0.8, 0.7])
             .view([2, 3])
             .set_requires_grad(true);

@@ -1,9 +1,9 @@
 //! Set-up shared by the trainer's integration tests: the tiny training configuration, a
 //! rendered three-view clip, and the lock on libtorch's global generator.
 
+use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
 use anchorreg_trainer::TrainConfig;
-use anchorreg::pipeline::clip::PreparedClip;
 use tch::Device;
 
 /// [`TrainConfig::tiny`].

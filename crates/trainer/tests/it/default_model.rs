@@ -8,17 +8,17 @@
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
+use anchorreg::RegisterError;
+use anchorreg::default_model;
+use anchorreg::registrar::{Registrar, RegistrarConfig, Registration};
 use anchorreg_geometry::Se3;
 use anchorreg_geometry::metrics::{median, pose_error};
 use anchorreg_network::FeatureNetwork;
 use anchorreg_rgbd::RgbdFrame;
 use anchorreg_rgbd::loaders::threedmatch;
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence, scene_seed};
-use anchorreg_rgbd::sampling::{sliding_pairs, urr_test_pairs};
-use anchorreg::RegisterError;
 use anchorreg_rgbd::samples::{SUN3D_OFFICE_FRAGMENT, sample_dir};
-use anchorreg::default_model;
-use anchorreg::registrar::{Registrar, RegistrarConfig, Registration};
+use anchorreg_rgbd::sampling::{sliding_pairs, urr_test_pairs};
 
 /// Base seed of the held-out scenes: scene `k` has seed `scene_seed(HELD_OUT_SEED, k)`,
 /// as `anchorreg-render --seed 7007` writes them (the training scenes derive from the
@@ -94,7 +94,10 @@ fn outcomes(registrar: &Registrar, pairs: &[Pair]) -> Vec<Outcome> {
 
 /// A held-out scene rendered at twice the network input, as the training clips are.
 fn held_out_scene(index: u64) -> SyntheticSequence {
-    let size = 2 * anchorreg_trainer::default_model::train_config().unwrap().data.image_size;
+    let size = 2 * anchorreg_trainer::default_model::train_config()
+        .unwrap()
+        .data
+        .image_size;
     let settings = RenderSettings::square(size).unwrap();
     SyntheticSequence::generate(
         scene_seed(HELD_OUT_SEED, index),

@@ -1,13 +1,12 @@
 //! One forward and backward pass of the paper's method on a rendered clip.
 
-
+use crate::common::rendered_clip;
+use anchorreg::bridge::Tape;
+use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg_network::{FeatureNetwork, NetworkConfig};
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
-use anchorreg::pipeline::clip::PreparedClip;
-use anchorreg_trainer::pipeline::forward;
-use anchorreg::bridge::Tape;
 use anchorreg_trainer::TrainConfig;
-use crate::common::rendered_clip;
+use anchorreg_trainer::pipeline::forward;
 use tch::{Device, Kind, Tensor};
 
 /// The shared tiny configuration with frames 10 apart and no anchor warm-up, so that every

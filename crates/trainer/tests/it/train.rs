@@ -4,12 +4,12 @@
 
 use std::path::{Path, PathBuf};
 
-use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
+use anchorreg::bridge::Tape;
 use anchorreg::pipeline::clip::PreparedClip;
+use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
 use anchorreg_trainer::pipeline::forward;
 use anchorreg_trainer::train::checkpoint;
 use anchorreg_trainer::train::{ClipSource, TrainRunOptions, Trainer, run};
-use anchorreg::bridge::Tape;
 use anchorreg_trainer::{TrainConfig, TrainerError};
 use tch::{Device, Tensor};
 
