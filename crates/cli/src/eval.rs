@@ -6,7 +6,8 @@
 //! ```text
 //! anchorreg eval --dataset DIR [--layout auto|threedmatch|scannet|tum]
 //!                [--checkpoint default|RUN_DIR|CHECKPOINT_DIR|MODEL_DIR|FILE]
-//!                [--pipeline test-time|training] [--gap 20] [--sliding] [--size N]
+//!                [--pipeline test-time|training] [--gap 20] [--sliding | --pairs FILE]
+//!                [--size N] [--max-depth M]
 //!                [--name NAME] [--peers DIR...] [--out DIR] [--device auto|cpu|cuda[:N]]
 //! ```
 //!
@@ -21,7 +22,7 @@ use anchorreg::registrar::{Registrar, RegistrarConfig};
 use anchorreg_network::{FeatureNetwork, NetworkConfig};
 use anchorreg_rgbd::loaders::discover::open_dataset;
 use anchorreg_rgbd::loaders::{Sequence, scannet, tum};
-use anchorreg_rgbd::sampling::{sliding_pairs, urr_test_pairs};
+use anchorreg_rgbd::sampling::{read_pair_list, resolve_pair_list, sliding_pairs, urr_test_pairs};
 use anchorreg_rgbd::writer::write_atomic;
 use anchorreg_trainer::TrainConfig;
 use anchorreg_trainer::eval::{
@@ -80,6 +81,13 @@ pub struct Args {
     /// Every pair (k, k + gap) instead of the UR&R pairs frames[::gap].
     #[arg(long)]
     sliding: bool,
+    /// The pairs of a pair-list file instead (`SCENE ID_I ID_J` lines or SuperGlue's
+    /// ScanNet format, frame ids of the dataset; the scene names the sequence).
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["sliding"])]
+    pairs: Option<PathBuf>,
+    /// Depth beyond this range (metres) is ignored by the test-time path.
+    #[arg(long, default_value_t = RegistrarConfig::default().max_depth)]
+    max_depth: f32,
     /// Network input size (default: `RegistrarConfig::default()`'s for the test-time path,
     /// the training configuration's for the training path).
     #[arg(long)]
@@ -148,14 +156,26 @@ fn model(args: &Args) -> Result<(FeatureNetwork, Option<TrainConfig>, String)> {
 pub fn run(args: Args) -> Result<()> {
     let sequences =
         open(&args).with_context(|| format!("cannot open {}", args.dataset.display()))?;
+    let pair_list = match &args.pairs {
+        Some(path) => Some(read_pair_list(path).context("cannot read the pair list")?),
+        None => None,
+    };
     let mut pairs: Vec<(usize, usize, usize)> = Vec::new();
     for (s, sequence) in sequences.iter().enumerate() {
-        let list = if args.sliding {
-            sliding_pairs(sequence.len(), args.gap)?
-        } else {
-            urr_test_pairs(sequence.len(), args.gap)?
+        let list = match (&pair_list, &args.pairs) {
+            (Some(entries), Some(path)) => resolve_pair_list(entries, sequence, path)?,
+            _ if args.sliding => sliding_pairs(sequence.len(), args.gap)?,
+            _ => urr_test_pairs(sequence.len(), args.gap)?,
         };
         pairs.extend(list.into_iter().map(|(i, j)| (s, i, j)));
+    }
+    if let (true, Some(path)) = (pairs.is_empty(), &args.pairs) {
+        bail!(
+            "no pair of {} names a sequence of {} (sequences: {:?})",
+            path.display(),
+            args.dataset.display(),
+            sequences.iter().map(Sequence::name).collect::<Vec<_>>()
+        );
     }
     if pairs.is_empty() {
         bail!(
@@ -171,8 +191,15 @@ pub fn run(args: Args) -> Result<()> {
     let training_config;
     let method = match args.pipeline {
         Pipeline::TestTime => {
+            if !(args.max_depth.is_finite() && args.max_depth > 0.0) {
+                bail!(
+                    "--max-depth must be a positive number of metres, got {}",
+                    args.max_depth
+                );
+            }
             let config = RegistrarConfig {
                 image_size: args.size.unwrap_or(RegistrarConfig::default().image_size),
+                max_depth: args.max_depth,
                 ..RegistrarConfig::default()
             };
             registrar = Registrar::new(net, config);

@@ -19,10 +19,11 @@ use anchorreg::export::trajectory::{rebase, write_tum_trajectory};
 use anchorreg::export::{matches, ply};
 use anchorreg::registrar::{Registrar, RegistrarConfig, RegistrationStatus};
 use anchorreg::registrar::{SequenceEdge, pair_count, register_frames};
-use anchorreg_geometry::Se3;
 use anchorreg_geometry::metrics::median;
+use anchorreg_geometry::{Se3, TumPose};
 use anchorreg_rgbd::loaders::Sequence;
 use anchorreg_rgbd::loaders::discover::{Layout as DatasetLayout, OpenOptions, open_sequence_with};
+use anchorreg_rgbd::loaders::logfile::{log_from_trajectory, write_log};
 use anchorreg_rgbd::user::frames::{
     DEFAULT_DEPTH_UNITS_PER_METRE, FrameFiles, load_frame, load_sequence_frame,
 };
@@ -116,6 +117,16 @@ pub struct RegisterArgs {
     /// The TUM trajectory to write (`timestamp tx ty tz qx qy qz qw`, camera-to-world).
     #[arg(long, value_name = "FILE", help_heading = "Sequence")]
     trajectory: Option<PathBuf>,
+    /// The same trajectory in the Redwood / Open3D `.log` format (camera-to-world, one
+    /// block `k k k+1` and a row-major 4x4 per frame).
+    #[arg(long, value_name = "FILE", help_heading = "Sequence")]
+    trajectory_log: Option<PathBuf>,
+    /// Where the dataset's ground truth of the same frames goes, in TUM format (written
+    /// when every frame has a pose; default: beside the trajectory, `NAME-gt.txt`), so
+    /// that `evo_ape tum NAME-gt.txt NAME.txt` compares the two (with `--origin
+    /// ground-truth` both start at the same pose; otherwise align them, `evo_ape -a`).
+    #[arg(long, value_name = "FILE", help_heading = "Sequence")]
+    ground_truth_trajectory: Option<PathBuf>,
     /// Where the trajectory starts: the first frame at the identity, or at its
     /// ground-truth pose.
     #[arg(
@@ -137,6 +148,9 @@ pub struct RegisterArgs {
     /// Network input size (centre crop, resize).
     #[arg(long, default_value_t = 128)]
     size: u32,
+    /// Depth beyond this range (metres) is ignored.
+    #[arg(long, default_value_t = RegistrarConfig::default().max_depth)]
+    max_depth: f32,
 
     /// Write the JSON here (atomically) instead of printing it.
     #[arg(long, value_name = "FILE", help_heading = "Outputs")]
@@ -167,6 +181,12 @@ pub const EXIT_NO_POSE: u8 = 3;
 /// Runs the command.
 pub fn run(args: &RegisterArgs) -> Result<ExitCode> {
     let clock = Instant::now();
+    if !(args.max_depth.is_finite() && args.max_depth > 0.0) {
+        bail!(
+            "--max-depth must be a positive number of metres, got {}",
+            args.max_depth
+        );
+    }
     if args.size < 32 || !args.size.is_multiple_of(16) {
         bail!(
             "--size must be a multiple of 16 and at least 32, got {}",
@@ -271,6 +291,7 @@ fn load_model(args: &RegisterArgs) -> Result<(Registrar, String, f64)> {
     let clock = Instant::now();
     let config = RegistrarConfig {
         image_size: args.size,
+        max_depth: args.max_depth,
         ..RegistrarConfig::default()
     };
     let (registrar, name) = match &args.checkpoint {
@@ -376,6 +397,8 @@ struct SequenceReport {
     schema_version: u32,
     convention: &'static str,
     trajectory: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ground_truth_trajectory: Option<String>,
     origin: String,
     frames: Vec<usize>,
     edges: Vec<EdgeJson>,
@@ -527,10 +550,49 @@ fn run_sequence(args: &RegisterArgs, clock: Instant) -> Result<()> {
     write_tum_trajectory(trajectory, &tum_poses, &[&header])
         .with_context(|| format!("cannot write the trajectory to {}", trajectory.display()))?;
     eprintln!("wrote {} ({} poses)", trajectory.display(), tum_poses.len());
+    if let Some(path) = &args.trajectory_log {
+        write_log(path, &log_from_trajectory(&poses))
+            .with_context(|| format!("cannot write the trajectory to {}", path.display()))?;
+        eprintln!("wrote {} ({} poses, .log)", path.display(), poses.len());
+    }
+    let ground_truth_path = args
+        .ground_truth_trajectory
+        .clone()
+        .unwrap_or_else(|| beside(trajectory, "-gt"));
+    let ground_truth_written = match truth.iter().copied().collect::<Option<Vec<Se3>>>() {
+        Some(truth_poses) => {
+            let gt: Vec<TumPose> = tum_poses
+                .iter()
+                .zip(truth_poses)
+                .map(|(p, pose)| TumPose {
+                    timestamp: p.timestamp,
+                    pose,
+                })
+                .collect();
+            let header = format!(
+                "ground truth of {} for the frames of {}",
+                sequence.root().display(),
+                trajectory.display()
+            );
+            write_tum_trajectory(&ground_truth_path, &gt, &[&header]).with_context(|| {
+                format!(
+                    "cannot write the ground-truth trajectory to {}",
+                    ground_truth_path.display()
+                )
+            })?;
+            eprintln!(
+                "wrote {} (the dataset's poses of the same frames)",
+                ground_truth_path.display()
+            );
+            Some(ground_truth_path.display().to_string())
+        }
+        None => None,
+    };
     let report = SequenceReport {
         schema_version: REPORT_SCHEMA_VERSION,
         convention: CONVENTION,
         trajectory: trajectory.display().to_string(),
+        ground_truth_trajectory: ground_truth_written,
         origin: origin.to_string(),
         frames: positions.clone(),
         edges: result
@@ -551,4 +613,17 @@ fn run_sequence(args: &RegisterArgs, clock: Instant) -> Result<()> {
         },
     };
     emit(args.out.as_deref(), &report)
+}
+
+/// `dir/NAME.ext` -> `dir/NAME{suffix}.ext`.
+fn beside(path: &Path, suffix: &str) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}{suffix}.{}", ext.to_string_lossy()),
+        None => format!("{stem}{suffix}"),
+    };
+    path.with_file_name(name)
 }

@@ -111,6 +111,49 @@ fn a_syncmatch_run_evaluates_by_its_training_path_on_a_rendered_set() {
     for row in ["| untrained |", "| identity |", "| sync-match-earlier |"] {
         assert!(md.contains(row), "{row} missing from\n{md}");
     }
+
+    // A pair list picks the pairs by scene and dataset frame id; a scene the dataset
+    // lacks is skipped, a frame it lacks is an error naming the line.
+    let list = dir.join("pairs.txt");
+    std::fs::write(&list, "# scene id_i id_j\nscene-0001 2 7\nscene-0009 0 1\n").unwrap();
+    let listed = dir.join("listed");
+    let third = eval(&[
+        "--dataset",
+        s,
+        "--size",
+        "64",
+        "--pairs",
+        list.to_str().unwrap(),
+        "--out",
+        listed.to_str().unwrap(),
+    ]);
+    assert!(
+        third.status.success(),
+        "{}",
+        String::from_utf8_lossy(&third.stderr)
+    );
+    let records: Vec<PairRecord> =
+        serde_json::from_str(&std::fs::read_to_string(listed.join("pairs.json")).unwrap()).unwrap();
+    let picked: Vec<_> = records
+        .iter()
+        .map(|r| (r.sequence.clone().unwrap(), r.i, r.j))
+        .collect();
+    assert_eq!(picked, [("scene-0001".to_string(), 2, 7)]);
+    std::fs::write(&list, "scene-0000 0 99\n").unwrap();
+    let missing = eval(&[
+        "--dataset",
+        s,
+        "--pairs",
+        list.to_str().unwrap(),
+        "--out",
+        o,
+    ]);
+    assert!(!missing.status.success());
+    let stderr = String::from_utf8_lossy(&missing.stderr);
+    assert!(
+        stderr.contains("pairs.txt") && stderr.contains("99"),
+        "{stderr}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -351,6 +351,8 @@ mod sequence {
             path(&trajectory),
             "--origin",
             "ground-truth",
+            "--trajectory-log",
+            path(&f.dir.join("trajectory.log")),
         ]
         .iter()
         .map(|s| s.to_string())
@@ -397,6 +399,28 @@ mod sequence {
             .as_f64()
             .unwrap();
         assert!(median < 6.0, "median rotation error {median} deg");
+        // The dataset's own poses of the same frames beside it (TUM, for evo_ape), and
+        // the estimate again as a Redwood .log, camera-to-world.
+        let gt_path = f.dir.join("trajectory-gt.txt");
+        assert_eq!(report["ground_truth_trajectory"], path(&gt_path));
+        let gt_text = std::fs::read_to_string(&gt_path).unwrap();
+        let gt = parse_tum_trajectory(&gt_text, &gt_path).unwrap();
+        assert_eq!(gt.len(), FRAMES);
+        for (k, (t, pose)) in gt.iter().enumerate() {
+            assert_relative_eq!(*t, poses[k].0);
+            assert_relative_eq!(
+                pose.to_matrix4(),
+                f.frames[k].pose.unwrap().to_matrix4(),
+                epsilon = 1e-6
+            );
+        }
+        let log =
+            anchorreg_rgbd::loaders::logfile::read_trajectory_log(&f.dir.join("trajectory.log"))
+                .unwrap();
+        assert_eq!(log.len(), FRAMES);
+        for (a, (_, b)) in log.iter().zip(&poses) {
+            assert_relative_eq!(a.to_matrix4(), b.to_matrix4(), epsilon = 1e-6);
+        }
     }
 }
 
