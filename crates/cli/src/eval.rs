@@ -23,6 +23,7 @@ use anchorreg_network::{FeatureNetwork, NetworkConfig};
 use anchorreg_rgbd::loaders::discover::open_dataset;
 use anchorreg_rgbd::loaders::{Sequence, scannet, tum};
 use anchorreg_rgbd::sampling::{read_pair_list, resolve_pair_list, sliding_pairs, urr_test_pairs};
+use anchorreg_rgbd::user::frames::check_sequence_camera;
 use anchorreg_rgbd::writer::write_atomic;
 use anchorreg_trainer::TrainConfig;
 use anchorreg_trainer::eval::{
@@ -32,6 +33,8 @@ use anchorreg_trainer::eval::{
 use anyhow::{Context, Result, bail};
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::outputs::{check_frame, check_output_dir, check_sequence_size};
 
 #[derive(Clone, Copy, ValueEnum)]
 enum Layout {
@@ -154,8 +157,25 @@ fn model(args: &Args) -> Result<(FeatureNetwork, Option<TrainConfig>, String)> {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    // Settings and the output directory are checked before any work.
+    if !(args.max_depth.is_finite() && args.max_depth > 0.0) {
+        bail!(
+            "--max-depth must be a positive number of metres, got {}",
+            args.max_depth
+        );
+    }
+    if let Some(size) = args.size
+        && (size < 32 || !size.is_multiple_of(16))
+    {
+        bail!("--size must be a multiple of 16 and at least 32, got {size}");
+    }
+    check_output_dir("--out", &args.out)?;
     let sequences =
         open(&args).with_context(|| format!("cannot open {}", args.dataset.display()))?;
+    for sequence in &sequences {
+        check_sequence_size(sequence)?;
+        check_sequence_camera(sequence).context("the dataset's intrinsics")?;
+    }
     let pair_list = match &args.pairs {
         Some(path) => Some(read_pair_list(path).context("cannot read the pair list")?),
         None => None,
@@ -189,14 +209,10 @@ pub fn run(args: Args) -> Result<()> {
     let name = args.name.clone().unwrap_or(default_name);
     let registrar;
     let training_config;
+    let max_depth;
     let method = match args.pipeline {
         Pipeline::TestTime => {
-            if !(args.max_depth.is_finite() && args.max_depth > 0.0) {
-                bail!(
-                    "--max-depth must be a positive number of metres, got {}",
-                    args.max_depth
-                );
-            }
+            max_depth = args.max_depth;
             let config = RegistrarConfig {
                 image_size: args.size.unwrap_or(RegistrarConfig::default().image_size),
                 max_depth: args.max_depth,
@@ -211,6 +227,7 @@ pub fn run(args: Args) -> Result<()> {
                 config.data.image_size = size;
             }
             config.validate()?;
+            max_depth = config.data.max_depth;
             training_config = (net, config);
             Method::Training {
                 net: &training_config.0,
@@ -230,6 +247,17 @@ pub fn run(args: Args) -> Result<()> {
         let pair = sequence
             .load_pair(i, j)
             .with_context(|| format!("loading pair ({i}, {j}) of {}", sequence.name()))?;
+        for (k, frame) in [(i, &pair.source), (j, &pair.target)] {
+            let entry = &sequence.entries()[k];
+            check_frame(frame, &entry.color_path, &entry.depth_path, max_depth).with_context(
+                || {
+                    format!(
+                        "pair ({i}, {j}) of {} cannot be registered",
+                        sequence.name()
+                    )
+                },
+            )?;
+        }
         let tag = |mut r: PairRecord| {
             if named {
                 r.sequence = Some(sequence.name().to_string());
@@ -242,7 +270,10 @@ pub fn run(args: Args) -> Result<()> {
             &pair.target,
             i,
             j,
-        )?));
+        )
+        .with_context(|| {
+            format!("registering pair ({i}, {j}) of {}", sequence.name())
+        })?));
         identity.push(tag(evaluate_pair(
             &Method::Identity,
             &pair.source,

@@ -16,6 +16,7 @@ mod bench_register;
 mod demo;
 mod device;
 mod eval;
+mod outputs;
 mod progress;
 mod register;
 mod render;

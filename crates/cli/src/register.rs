@@ -25,7 +25,8 @@ use anchorreg_rgbd::loaders::Sequence;
 use anchorreg_rgbd::loaders::discover::{Layout as DatasetLayout, OpenOptions, open_sequence_with};
 use anchorreg_rgbd::loaders::logfile::{log_from_trajectory, write_log};
 use anchorreg_rgbd::user::frames::{
-    DEFAULT_DEPTH_UNITS_PER_METRE, FrameFiles, load_frame, load_sequence_frame,
+    DEFAULT_DEPTH_UNITS_PER_METRE, FrameFiles, check_sequence_camera, load_frame,
+    load_sequence_frame,
 };
 use anchorreg_rgbd::user::intrinsics::read_intrinsics;
 use anchorreg_rgbd::writer::write_atomic;
@@ -34,6 +35,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
+
+use crate::outputs::{check_frame, check_output_file, check_sequence_size};
 
 /// Dataset layouts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -199,6 +202,16 @@ pub fn run(args: &RegisterArgs) -> Result<ExitCode> {
     if args.trajectory.is_some() {
         bail!("--trajectory needs --sequence");
     }
+    // Every output is checked before any work, so that none is left half-written.
+    for (flag, path) in [
+        ("--out", &args.out),
+        ("--ply", &args.ply),
+        ("--matches", &args.matches),
+    ] {
+        if let Some(path) = path {
+            check_output_file(flag, path)?;
+        }
+    }
     let (pair, source, target, load) = read_pair(args)?;
     let (registrar, model, model_seconds) = load_model(args)?;
     let register_clock = Instant::now();
@@ -328,6 +341,11 @@ fn read_pair(args: &RegisterArgs) -> Result<(FramePair, FrameJson, FrameJson, f6
         let (i, j) = (frames[0], frames[1]);
         let source = load_sequence_frame(&sequence, i).context("cannot read the source frame")?;
         let target = load_sequence_frame(&sequence, j).context("cannot read the target frame")?;
+        for (k, frame, role) in [(i, &source, "source"), (j, &target, "target")] {
+            let entry = &sequence.entries()[k];
+            check_frame(frame, &entry.color_path, &entry.depth_path, args.max_depth)
+                .with_context(|| format!("the {role} frame cannot be registered"))?;
+        }
         let (sj, tj) = (frame_json(&source, Some(i)), frame_json(&target, Some(j)));
         let pair = FramePair { source, target };
         return Ok((pair, sj, tj, clock.elapsed().as_secs_f64()));
@@ -363,6 +381,13 @@ fn read_pair(args: &RegisterArgs) -> Result<(FramePair, FrameJson, FrameJson, f6
             target_files.color.display()
         )
     })?;
+    for (frame, files, role) in [
+        (&source, &source_files, "source"),
+        (&target, &target_files, "target"),
+    ] {
+        check_frame(frame, &files.color, &files.depth, args.max_depth)
+            .with_context(|| format!("the {role} frame cannot be registered"))?;
+    }
     let (sj, tj) = (frame_json(&source, None), frame_json(&target, None));
     let pair = FramePair { source, target };
     Ok((pair, sj, tj, clock.elapsed().as_secs_f64()))
@@ -473,7 +498,22 @@ fn run_sequence(args: &RegisterArgs, clock: Instant) -> Result<()> {
     if args.stride == 0 {
         bail!("--stride must be at least 1");
     }
+    let ground_truth_path = args
+        .ground_truth_trajectory
+        .clone()
+        .unwrap_or_else(|| beside(trajectory, "-gt"));
+    // Every output is checked before any work, so that none is left half-written.
+    check_output_file("--trajectory", trajectory)?;
+    if let Some(path) = &args.trajectory_log {
+        check_output_file("--trajectory-log", path)?;
+    }
+    check_output_file("--ground-truth-trajectory", &ground_truth_path)?;
+    if let Some(path) = &args.out {
+        check_output_file("--out", path)?;
+    }
     let sequence = open_dataset(args)?;
+    check_sequence_size(&sequence)?;
+    check_sequence_camera(&sequence).context("the dataset's intrinsics")?;
     let end = args.end.unwrap_or(sequence.len());
     if end > sequence.len() {
         return Err(RgbdError::FrameOutOfRange {
@@ -517,7 +557,12 @@ fn run_sequence(args: &RegisterArgs, clock: Instant) -> Result<()> {
     let result = register_frames(
         &registrar,
         positions.len(),
-        |k| Ok(load_sequence_frame(&sequence, positions[k])?),
+        |k| {
+            let frame = load_sequence_frame(&sequence, positions[k])?;
+            let entry = &sequence.entries()[positions[k]];
+            check_frame(&frame, &entry.color_path, &entry.depth_path, args.max_depth)?;
+            Ok(frame)
+        },
         |edge| {
             bar.set_message(format!(
                 "{}->{} confidence {:.2}",
@@ -555,10 +600,6 @@ fn run_sequence(args: &RegisterArgs, clock: Instant) -> Result<()> {
             .with_context(|| format!("cannot write the trajectory to {}", path.display()))?;
         eprintln!("wrote {} ({} poses, .log)", path.display(), poses.len());
     }
-    let ground_truth_path = args
-        .ground_truth_trajectory
-        .clone()
-        .unwrap_or_else(|| beside(trajectory, "-gt"));
     let ground_truth_written = match truth.iter().copied().collect::<Option<Vec<Se3>>>() {
         Some(truth_poses) => {
             let gt: Vec<TumPose> = tum_poses

@@ -11,13 +11,13 @@
 //! without writing anything and prints the mean seconds per stage of the steps after the
 //! first (the first warms libtorch's allocator and caches up).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg_trainer::TrainConfig;
 use anchorreg_trainer::train::{
-    ClipSource, StepSeconds, TrainRunOptions, Trainer, run_with_progress,
+    ClipSource, StepSeconds, TrainRunOptions, Trainer, checkpoint, run_with_progress,
 };
 use anyhow::{Context, Result, bail};
 
@@ -124,9 +124,32 @@ fn bench(config: &TrainConfig, steps: usize, device: tch::Device) -> Result<()> 
     Ok(())
 }
 
+/// What [`TrainConfig::validate`] leaves to the run but a bad value would only show after
+/// the run directory is written: the depth range and the dataset directory.
+fn check_config(config: &TrainConfig, file: &Path) -> Result<()> {
+    let max_depth = config.data.max_depth;
+    if !(max_depth.is_finite() && max_depth > 0.0) {
+        bail!(
+            "invalid configuration {}: data.max_depth must be a positive number of metres, \
+             got {max_depth}",
+            file.display()
+        );
+    }
+    if let Some(dataset) = &config.data.dataset
+        && !Path::new(dataset).exists()
+    {
+        bail!(
+            "invalid configuration {}: data.dataset {dataset} does not exist",
+            file.display()
+        );
+    }
+    Ok(())
+}
+
 pub fn run(args: Args) -> Result<()> {
     let config = TrainConfig::from_toml_file(&args.config)
         .with_context(|| format!("reading the configuration {}", args.config.display()))?;
+    check_config(&config, &args.config)?;
     let device = crate::device::resolve(args.device)?;
     if let Some(steps) = args.bench_steps {
         return bench(&config, steps, device);
@@ -134,6 +157,14 @@ pub fn run(args: Args) -> Result<()> {
     let Some(out) = args.out else {
         bail!("--out RUN_DIR is required (unless --bench-steps is given)");
     };
+    // The run directory is checked before it is created, so that a bad one leaves nothing.
+    crate::outputs::check_output_dir("--out", &out)?;
+    if args.resume && matches!(checkpoint::latest(&out), Ok(None)) {
+        bail!(
+            "--resume: {} holds no checkpoint (start without --resume)",
+            out.display()
+        );
+    }
     let options = TrainRunOptions {
         resume: args.resume,
         steps: args.steps,

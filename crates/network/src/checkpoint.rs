@@ -4,8 +4,10 @@
 //! weights.
 //!
 //! Loading is strict: every variable must be present with its exact shape, no extra tensor
-//! may be present, and [`FeatureNetwork::load_weights`] refuses a checkpoint written for a
-//! different configuration, naming the first differing field. Both files are written to a
+//! may be present, every floating-point value must be finite (a NaN or infinite weight is
+//! [`NetworkError::InputValue`] naming the tensor and the file), and
+//! [`FeatureNetwork::load_weights`] refuses a checkpoint written for a different
+//! configuration, naming the first differing field. Both files are written to a
 //! temporary file in the target directory and renamed into place.
 //!
 //! [`FeatureNetwork::from_bytes`] loads a checkpoint from the two files' bytes in memory
@@ -366,6 +368,11 @@ impl FeatureNetwork {
                 file: file.to_path_buf(),
             });
         }
+        for (name, _) in &variables {
+            if let Some(src) = stored.get(name) {
+                check_finite(name, src, file)?;
+            }
+        }
         copy_into(&mut variables, stored, file, |name| name.to_string())
     }
 
@@ -413,6 +420,34 @@ impl FeatureNetwork {
         };
         Ok(())
     }
+}
+
+/// Fails with [`NetworkError::InputValue`] (input `checkpoint`) naming the tensor, the
+/// file and how many of its values are NaN or infinite when any is: a network with such a
+/// weight gives no usable feature, so the checkpoint is refused when it is loaded rather
+/// than at the first registration.
+fn check_finite(name: &str, tensor: &Tensor, file: &Path) -> Result<()> {
+    if !tensor.is_floating_point() {
+        return Ok(());
+    }
+    let bad = tch::no_grad(|| {
+        tensor
+            .isfinite()
+            .logical_not()
+            .sum(tch::Kind::Int64)
+            .int64_value(&[])
+    });
+    if bad == 0 {
+        return Ok(());
+    }
+    Err(NetworkError::InputValue {
+        name: "checkpoint",
+        reason: format!(
+            "tensor `{name}` in {} holds {bad} non-finite value(s) (NaN or infinite) of {}",
+            file.display(),
+            tensor.numel()
+        ),
+    })
 }
 
 /// Copies `stored[source_name(var)]` into every variable (shapes already checked).
@@ -552,6 +587,47 @@ mod tests {
 
     fn is_in_memory(file: &Path) -> bool {
         file == Path::new(IN_MEMORY_LABEL)
+    }
+
+    #[test]
+    fn a_non_finite_weight_is_refused_naming_the_tensor_and_the_file() {
+        let (dir, _, meta, weights) = saved("non-finite");
+        let name = "backbone.conv1.weight";
+        let data = SafeTensors::deserialize(&weights).unwrap();
+        let view = data.tensor(name).unwrap();
+        let mut bytes = view.data().to_vec();
+        bytes[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+        bytes[4..8].copy_from_slice(&f32::INFINITY.to_le_bytes());
+        let spoiled = rewritten(
+            &weights,
+            Some(name),
+            &[(name, Dtype::F32, view.shape().to_vec(), bytes)],
+        );
+        let path = dir.join("model.safetensors");
+        std::fs::write(&path, &spoiled).unwrap();
+        for (result, file) in [
+            (
+                FeatureNetwork::load(&path, Device::Cpu),
+                path.display().to_string(),
+            ),
+            (
+                FeatureNetwork::from_bytes(&meta, &spoiled, Device::Cpu),
+                IN_MEMORY_LABEL.to_string(),
+            ),
+        ] {
+            match result {
+                Err(NetworkError::InputValue {
+                    name: "checkpoint",
+                    reason,
+                }) => {
+                    assert!(reason.contains(name) && reason.contains(&file), "{reason}");
+                    assert!(reason.contains("2 non-finite"), "{reason}");
+                }
+                Err(other) => panic!("{other}"),
+                Ok(_) => panic!("a NaN weight was loaded"),
+            }
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -49,6 +49,16 @@ pub enum TrainerError {
         /// What is wrong, naming the frame.
         reason: String,
     },
+    /// No frame pair of a clip gave a pose estimate past the anchor warm-up (every
+    /// pair failed): a training step skips the clip instead of training on the cycle loss
+    /// alone, and evaluation records the pair as a failure.
+    #[error("{method}: every pair failed, {reason}")]
+    EveryPairFailed {
+        /// The method (the paper's or a baseline).
+        method: String,
+        /// What was left out on the way, or which stage found no pair.
+        reason: String,
+    },
     /// A network call failed.
     #[error("network: {0}")]
     Network(#[from] anchorreg_network::NetworkError),
@@ -101,7 +111,10 @@ impl TrainerError {
     pub fn is_method_failure(&self) -> bool {
         use anchorreg::RegisterError as R;
         match self {
-            Self::Kernel { .. } | Self::NonFinite { .. } | Self::Geometry { .. } => true,
+            Self::Kernel { .. }
+            | Self::NonFinite { .. }
+            | Self::Geometry { .. }
+            | Self::EveryPairFailed { .. } => true,
             Self::Register(e) => matches!(
                 e,
                 R::Geometry { .. } | R::Matching { .. } | R::Kernel { .. } | R::NonFinite { .. }

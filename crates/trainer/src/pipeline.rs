@@ -37,6 +37,41 @@ pub struct StageTimes {
     pub pose_block: f64,
 }
 
+/// What a forward pass left out instead of failing, counted so that `steps.jsonl` shows it
+/// (each is summed over the inner iterations where it can recur).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct SkipCounts {
+    /// Frame pairs without an initial pose from their anchors (fewer than 3 shared anchors,
+    /// or a degenerate Kabsch).
+    pub anchor_pairs: usize,
+    /// 1 when the synchronization of the anchors' poses failed and every view started at
+    /// the identity.
+    pub anchor_sync: usize,
+    /// Anchors whose refinement failed (they keep their depth points), over the outer
+    /// iterations.
+    pub anchors_unrefined: usize,
+    /// Pair-iterations without a pixel-matching problem (no shared anchor).
+    pub pairs_unmatched: usize,
+    /// Shared anchors without a window (a pixel missing in one of the frames).
+    pub windows: usize,
+    /// Pair-iterations whose weighted Kabsch failed (no pose update, no loss term).
+    pub pose_updates: usize,
+    /// Inner iterations whose synchronization step failed (the pairs' own poses were used).
+    pub sync_steps: usize,
+    /// Pair-iterations whose new pose was not a rotation (the previous pose was kept).
+    pub poses_kept: usize,
+    /// Inner iterations whose host-side synchronization failed (the previous absolute
+    /// poses were kept).
+    pub absolute_sync: usize,
+}
+
+impl SkipCounts {
+    /// Whether nothing was left out.
+    pub fn is_empty(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
 /// What a forward pass produced.
 pub struct StepOutput {
     /// The total loss (with gradient).
@@ -55,6 +90,8 @@ pub struct StepOutput {
     pub relative: Vec<(usize, usize, Se3)>,
     /// Time per stage.
     pub times: StageTimes,
+    /// What was left out along the way.
+    pub skips: SkipCounts,
 }
 
 fn relative_from_absolute(poses_wc: &[Se3]) -> Vec<(usize, usize, Se3)> {
@@ -118,8 +155,12 @@ pub fn forward(
         pipe.max_anchors,
         config.optim.seed ^ step as u64,
     )?;
-    let mut poses_wc = poses_from_anchors(&anchors, views);
-    refine_anchors(&mut anchors, &clip.half, &poses_wc);
+    let mut skips = SkipCounts::default();
+    let initial = poses_from_anchors(&anchors, views);
+    skips.anchor_pairs = initial.pairs_skipped;
+    skips.anchor_sync = usize::from(!initial.synchronized);
+    let mut poses_wc = initial.poses_wc;
+    skips.anchors_unrefined += refine_anchors(&mut anchors, &clip.half, &poses_wc);
     times.multi_matching += clock.elapsed().as_secs_f64();
 
     let cycle_value = cycle.double_value(&[]);
@@ -174,11 +215,12 @@ pub fn forward(
         let gru = net.pose_gru();
         let total_inner = pipe.inner_iterations * pipe.outer_iterations;
         let mut registration = Tensor::zeros([], (Kind::Float, net.device()));
+        let mut registered = 0;
         let mut iteration = 0;
         for outer in 0..pipe.outer_iterations {
             if outer > 0 {
                 let clock = Instant::now();
-                refine_anchors(&mut anchors, &clip.half, &poses_wc);
+                skips.anchors_unrefined += refine_anchors(&mut anchors, &clip.half, &poses_wc);
                 times.multi_matching += clock.elapsed().as_secs_f64();
             }
             let mut hidden: Vec<Tensor> = pairs.iter().map(|_| gru.initial_hidden(1)).collect();
@@ -200,7 +242,10 @@ pub fn forward(
                         &current[p],
                         &settings,
                     )? {
+                        skips.windows += anchors.shared(i, j).len() - m.plans.len();
                         matched.push((p, m));
+                    } else {
+                        skips.pairs_unmatched += 1;
                     }
                 }
                 times.fine_matching += clock.elapsed().as_secs_f64();
@@ -216,6 +261,8 @@ pub fn forward(
                         config.components.pose_block,
                     )? {
                         estimates.push((*p, r, t));
+                    } else {
+                        skips.pose_updates += 1;
                     }
                 }
                 // One synchronization step over the views, each pair weighted by its mean
@@ -250,8 +297,11 @@ pub fn forward(
                         .collect();
                     let cs = Tensor::stack(&confidence, 0);
                     let op = SyncStepOp::new(views, edges, poses_wc.clone());
-                    if let Ok(out) = tape.apply(Box::new(op), &[&rs, &ts, &cs]) {
-                        synced = Some((out[0].shallow_clone(), out[1].shallow_clone()));
+                    match tape.apply(Box::new(op), &[&rs, &ts, &cs]) {
+                        Ok(out) => {
+                            synced = Some((out[0].shallow_clone(), out[1].shallow_clone()));
+                        }
+                        Err(_) => skips.sync_steps += 1,
                     }
                 }
                 let weight = sequence_weight(iteration, total_inner, pipe.loss_decay);
@@ -278,12 +328,14 @@ pub fn forward(
                         .1;
                     iteration_loss += m.registration_loss(&r_ij, &t_ij);
                     counted += 1;
-                    if let Ok(pose) = to_se3(&r_ij, &t_ij) {
-                        current[*p] = pose;
+                    match to_se3(&r_ij, &t_ij) {
+                        Ok(pose) => current[*p] = pose,
+                        Err(_) => skips.poses_kept += 1,
                     }
                 }
                 if counted > 0 {
                     registration += iteration_loss * (weight / counted as f64);
+                    registered += counted;
                 }
                 poses_wc = match &synced {
                     Some((rw, tw)) => (0..views)
@@ -300,9 +352,13 @@ pub fn forward(
                                 confidence: 1.0,
                             })
                             .collect();
-                        synchronize(views, &edges, &SyncOptions::default())
-                            .map(|s| s.poses)
-                            .unwrap_or(poses_wc)
+                        match synchronize(views, &edges, &SyncOptions::default()) {
+                            Ok(sync) => sync.poses,
+                            Err(_) => {
+                                skips.absolute_sync += 1;
+                                poses_wc
+                            }
+                        }
                     }
                 };
                 iteration += 1;
@@ -314,8 +370,15 @@ pub fn forward(
                 .map(|(&(i, j), t)| (i, j, *t))
                 .collect();
         }
+        if registered == 0 {
+            // Training on the cycle loss alone here would pass off a step without any pose
+            // estimate as a registration step; the step is skipped instead.
+            return Err(every_pair_failed(&skips));
+        }
         registration_value = registration.double_value(&[]);
         loss += registration;
+    } else if !warming_up {
+        return Err(every_pair_failed(&skips));
     }
     Ok(StepOutput {
         loss,
@@ -326,5 +389,17 @@ pub fn forward(
         poses_wc,
         relative,
         times,
+        skips,
     })
+}
+
+/// The error of a step past the anchor warm-up in which no pair gave a registration term.
+fn every_pair_failed(skips: &SkipCounts) -> TrainerError {
+    TrainerError::EveryPairFailed {
+        method: "ours".into(),
+        reason: format!(
+            "no frame pair gave a registration term (left out: {})",
+            serde_json::to_string(skips).unwrap_or_default()
+        ),
+    }
 }

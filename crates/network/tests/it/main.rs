@@ -7,5 +7,5 @@ mod common;
 mod determinism;
 mod gradients;
 mod invariance;
+mod pose_gru;
 mod shapes;
-mod tch_smoke;

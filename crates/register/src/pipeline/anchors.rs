@@ -164,15 +164,32 @@ pub fn extract_anchors(
     })
 }
 
+/// What [`poses_from_anchors`] estimated, with the pairs it could not use counted.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AnchorPoses {
+    /// Camera-to-world poses, view 0 at the identity.
+    pub poses_wc: Vec<Se3>,
+    /// Pairs whose shared anchors gave a Kabsch pose.
+    pub pairs_posed: usize,
+    /// Pairs with fewer than 3 shared anchors or a degenerate Kabsch.
+    pub pairs_skipped: usize,
+    /// Whether the synchronization succeeded; when it did not (no pair posed, or a
+    /// degenerate graph), every pose is the identity.
+    pub synchronized: bool,
+}
+
 /// Camera-to-world poses from the anchors alone: Kabsch on the shared anchors of every
 /// pair with at least 3 of them (confidence: their number), then synchronization. Views
-/// the anchors do not connect keep the identity relative to view 0.
-pub fn poses_from_anchors(anchors: &Anchors, views: usize) -> Vec<Se3> {
+/// the anchors do not connect keep the identity relative to view 0; the counts say how
+/// many pairs were left out and whether the synchronization fell back to identities.
+pub fn poses_from_anchors(anchors: &Anchors, views: usize) -> AnchorPoses {
     let mut edges = Vec::new();
+    let mut pairs_skipped = 0;
     for i in 0..views {
         for j in (i + 1)..views {
             let shared = anchors.shared(i, j);
             if shared.len() < 3 {
+                pairs_skipped += 1;
                 continue;
             }
             let src: Vec<Point3<f64>> = shared
@@ -183,26 +200,37 @@ pub fn poses_from_anchors(anchors: &Anchors, views: usize) -> Vec<Se3> {
                 .iter()
                 .map(|&a| Point3::from(anchors.points[a][j].unwrap_or_default()))
                 .collect();
-            if let Ok(solution) = kabsch(&src, &dst, &vec![1.0; src.len()]) {
-                edges.push(PairwisePose {
+            match kabsch(&src, &dst, &vec![1.0; src.len()]) {
+                Ok(solution) => edges.push(PairwisePose {
                     i,
                     j,
                     t_ij: solution.pose,
                     confidence: shared.len() as f64,
-                });
+                }),
+                Err(_) => pairs_skipped += 1,
             }
         }
     }
-    synchronize(views, &edges, &SyncOptions::default())
-        .map(|s| s.poses)
-        .unwrap_or_else(|_| vec![Se3::identity(); views])
+    let pairs_posed = edges.len();
+    let (poses_wc, synchronized) = match synchronize(views, &edges, &SyncOptions::default()) {
+        Ok(sync) => (sync.poses, true),
+        Err(_) => (vec![Se3::identity(); views], false),
+    };
+    AnchorPoses {
+        poses_wc,
+        pairs_posed,
+        pairs_skipped,
+        synchronized,
+    }
 }
 
 /// Refines the anchors' 3D locations by robust reprojection error over the frames that
 /// observe them, with the poses `poses_wc` held fixed (geometry crate's
 /// Levenberg-Marquardt), and writes the refined points back in every observing frame's
-/// camera coordinates. Anchors the solver rejects keep their depth points.
-pub fn refine_anchors(anchors: &mut Anchors, grids: &[PointGrid], poses_wc: &[Se3]) {
+/// camera coordinates. Anchors the solver rejects keep their depth points; returns how
+/// many did.
+pub fn refine_anchors(anchors: &mut Anchors, grids: &[PointGrid], poses_wc: &[Se3]) -> usize {
+    let mut unrefined = 0;
     let cameras: Vec<PinholeCamera> = grids.iter().map(|g| g.camera).collect();
     let poses_cw: Vec<Se3> = poses_wc.iter().map(Se3::inverse).collect();
     for a in 0..anchors.len() {
@@ -212,9 +240,11 @@ pub fn refine_anchors(anchors: &mut Anchors, grids: &[PointGrid], poses_wc: &[Se
             .filter_map(|(frame, px)| px.map(|pixel| Observation { frame, pixel }))
             .collect();
         let Some(first) = observations.first() else {
+            unrefined += 1;
             continue;
         };
         let Some(p) = anchors.points[a][first.frame] else {
+            unrefined += 1;
             continue;
         };
         let Ok(initial) = anchor_from_depth(
@@ -223,6 +253,7 @@ pub fn refine_anchors(anchors: &mut Anchors, grids: &[PointGrid], poses_wc: &[Se
             &first.pixel,
             p[2],
         ) else {
+            unrefined += 1;
             continue;
         };
         let Ok(refined) = refine_anchor_points(
@@ -232,6 +263,7 @@ pub fn refine_anchors(anchors: &mut Anchors, grids: &[PointGrid], poses_wc: &[Se
             std::slice::from_ref(&observations),
             &LmOptions::default(),
         ) else {
+            unrefined += 1;
             continue;
         };
         let world = refined.anchors[0].point;
@@ -242,4 +274,5 @@ pub fn refine_anchors(anchors: &mut Anchors, grids: &[PointGrid], poses_wc: &[Se
             }
         }
     }
+    unrefined
 }

@@ -54,6 +54,12 @@ use crate::pipeline::clip::PreparedClip;
 use coarse::{CoarseScratch, coarse_matches};
 use pose::PoseEstimate;
 
+/// The shortest image side (pixels) a frame must have to be registered: the network's
+/// smallest input (`RegistrarConfig::image_size` 32, an 8x8 coarse grid). A smaller frame
+/// could only be enlarged into the input, inventing the detail its features would rest
+/// on; [`Registrar::register`] refuses it with [`RegisterError::Data`].
+pub const MIN_IMAGE_SIDE: u32 = 32;
+
 /// Settings of the test-time path.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RegistrarConfig {
@@ -326,12 +332,28 @@ impl Registrar {
         let mut times = RegistrationTimes::default();
         let clock = Instant::now();
         let frames = [source, target];
+        for frame in frames {
+            let (w, h) = (frame.camera.width, frame.camera.height);
+            if w.min(h) < MIN_IMAGE_SIDE {
+                return Err(RegisterError::Data {
+                    reason: format!(
+                        "frame {} is {w}x{h} pixels; the network needs images of at least \
+                         {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE}",
+                        frame.name
+                    ),
+                });
+            }
+        }
         let prepared =
             PreparedClip::from_frames(&frames, cfg.image_size, cfg.max_depth, net.device())?;
         for (grid, frame) in prepared.quarter.iter().zip(frames) {
             if grid.valid_fraction() == 0.0 {
                 return Err(RegisterError::Data {
-                    reason: format!("frame {} has no valid depth", frame.name),
+                    reason: format!(
+                        "frame {} has no valid depth within max_depth {} m in its centre \
+                         crop",
+                        frame.name, cfg.max_depth
+                    ),
                 });
             }
         }

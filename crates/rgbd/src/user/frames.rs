@@ -11,8 +11,10 @@
 //! [`RgbdError::BadImage`], images of another size than the intrinsics state
 //! [`RgbdError::Intrinsics`], a depth image without a valid pixel
 //! [`RgbdError::EmptyDepth`]; each names the file. [`load_sequence_frame`] gives a
-//! dataset's frames the same errors, plus [`RgbdError::FrameOutOfRange`] and the
-//! [`RgbdError::SizeMismatch`] of a frame that differs from its sequence's camera.
+//! dataset's frames the same errors, plus [`RgbdError::FrameOutOfRange`], the
+//! [`RgbdError::SizeMismatch`] of a frame that differs from its sequence's camera, and the
+//! [`RgbdError::Intrinsics`] of a principal point outside the images
+//! ([`check_sequence_camera`]).
 
 use std::path::PathBuf;
 
@@ -59,6 +61,7 @@ pub fn load_sequence_frame(sequence: &Sequence, k: usize) -> Result<RgbdFrame, R
             dataset: sequence.root().to_path_buf(),
         });
     };
+    check_sequence_camera(sequence)?;
     let frame = sequence.load(k)?;
     if !has_valid_depth(&frame.depth) {
         return Err(RgbdError::EmptyDepth {
@@ -66,6 +69,48 @@ pub fn load_sequence_frame(sequence: &Sequence, k: usize) -> Result<RgbdFrame, R
         });
     }
     Ok(frame)
+}
+
+/// The intrinsics file a dataset's camera was most likely read from, for messages: the
+/// 3DMatch `camera-intrinsics.txt` of the sequence or its scene, ScanNet's
+/// `intrinsic/intrinsic_depth.txt`; else the dataset directory itself.
+fn intrinsics_file(sequence: &Sequence) -> PathBuf {
+    let root = sequence.root();
+    let mut candidates = vec![root.join(crate::writer::INTRINSICS_FILE)];
+    if let Some(parent) = root.parent() {
+        candidates.push(parent.join(crate::writer::INTRINSICS_FILE));
+    }
+    candidates.push(root.join("intrinsic").join("intrinsic_depth.txt"));
+    candidates
+        .into_iter()
+        .find(|p| p.is_file())
+        .unwrap_or_else(|| root.to_path_buf())
+}
+
+/// Checks a dataset's camera as [`load_frame`] checks a user's: the principal point must
+/// lie inside the images (`0 <= cx < width`, `0 <= cy < height`); the loaders already
+/// refuse non-finite values and non-positive focal lengths. The error is
+/// [`RgbdError::Intrinsics`] naming the intrinsics file (or the dataset) and the values.
+pub fn check_sequence_camera(sequence: &Sequence) -> Result<(), RgbdError> {
+    let c = sequence.camera();
+    let inside = |v: f64, n: u32| (0.0..f64::from(n)).contains(&v);
+    if inside(c.cx, c.width) && inside(c.cy, c.height) {
+        return Ok(());
+    }
+    Err(RgbdError::Intrinsics {
+        path: intrinsics_file(sequence),
+        reason: format!(
+            "principal point (cx={}, cy={}) lies outside the {}x{} images of {} (needs \
+             0 <= cx < {}, 0 <= cy < {})",
+            c.cx,
+            c.cy,
+            c.width,
+            c.height,
+            sequence.root().display(),
+            c.width,
+            c.height
+        ),
+    })
 }
 
 /// The size error of two images of one frame that differ.

@@ -26,7 +26,7 @@ use super::{absolute_from_pairs, relative_from_absolute, synchronize_edges};
 use crate::TrainerError;
 use crate::config::{Method, TrainConfig};
 use crate::losses::sequence_weight;
-use crate::pipeline::{StageTimes, StepOutput};
+use crate::pipeline::{SkipCounts, StageTimes, StepOutput};
 use anchorreg::bridge::Tape;
 use anchorreg::pipeline::anchors::{Anchors, poses_from_anchors};
 use anchorreg::pipeline::clip::PreparedClip;
@@ -190,7 +190,13 @@ pub fn forward(
         geometric_scale_px: pipe.geometric_scale_px,
     };
     let pairs = all_pairs(views);
-    let mut poses_wc = poses_from_anchors(&anchors, views);
+    let initial = poses_from_anchors(&anchors, views);
+    let skips = SkipCounts {
+        anchor_pairs: initial.pairs_skipped,
+        anchor_sync: usize::from(!initial.synchronized),
+        ..SkipCounts::default()
+    };
+    let mut poses_wc = initial.poses_wc;
     let mut total = Tensor::zeros([], (Kind::Float, net.device()));
     let iterations = pipe.inner_iterations.max(1);
     for iteration in 0..iterations {
@@ -221,8 +227,9 @@ pub fn forward(
             }
         }
         if estimates.is_empty() {
-            return Err(TrainerError::Data {
-                reason: format!("{name}: no frame pair has a Kabsch solution"),
+            return Err(TrainerError::EveryPairFailed {
+                method: name.to_string(),
+                reason: "no frame pair has a Kabsch solution".into(),
             });
         }
         let edges = Edge::from_estimates(&estimates);
@@ -255,5 +262,6 @@ pub fn forward(
         relative: relative_from_absolute(&poses_wc),
         poses_wc,
         times,
+        skips,
     })
 }

@@ -33,7 +33,7 @@ use super::{
 use crate::TrainerError;
 use crate::config::{Method, TrainConfig};
 use crate::losses::sequence_weight;
-use crate::pipeline::{StageTimes, StepOutput};
+use crate::pipeline::{SkipCounts, StageTimes, StepOutput};
 use anchorreg::bridge::Tape;
 use anchorreg::kernels::{KabschOp, RetractOp};
 use anchorreg::pipeline::clip::{PointGrid, PreparedClip};
@@ -383,11 +383,9 @@ pub fn forward(
     })?;
     times.fine_matching += clock.elapsed().as_secs_f64();
     if estimates.is_empty() {
-        return Err(TrainerError::Data {
-            reason: format!(
-                "{}: no frame pair has a Procrustes solution",
-                super::method_name(method)
-            ),
+        return Err(TrainerError::EveryPairFailed {
+            method: super::method_name(method).to_string(),
+            reason: "no frame pair has a Procrustes solution".into(),
         });
     }
 
@@ -436,6 +434,7 @@ pub fn forward(
         poses_wc,
         relative,
         times,
+        skips: SkipCounts::default(),
     })
 }
 

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::TrainerError;
-use crate::pipeline::StageTimes;
+use crate::pipeline::{SkipCounts, StageTimes};
 
 /// Seconds per stage of one training step.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -66,8 +66,13 @@ pub struct StepRecord {
     pub grad_norm: Option<f64>,
     /// Whether the gradient was scaled down to `optim.grad_clip`.
     pub clipped: bool,
-    /// Why the step was skipped (non-finite loss or gradient), if it was.
+    /// Why the step was skipped (non-finite loss or gradient, every pair failed), if it
+    /// was.
     pub skipped: Option<String>,
+    /// What the forward pass left out (pairs, windows, anchors, fallbacks); all zero when
+    /// nothing was, and for logs written before the counts existed.
+    #[serde(default)]
+    pub left_out: SkipCounts,
     /// Seconds per stage.
     pub seconds: StepSeconds,
 }

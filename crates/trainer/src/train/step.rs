@@ -10,7 +10,10 @@
 //! A step whose loss or gradient holds a NaN or infinity is logged with the reason and
 //! skipped: the parameters and Adam's moments stay as they were; the step counter moves
 //! on (the next step takes the next clip). A kernel that rejects a degenerate clip skips
-//! the step the same way.
+//! the step the same way, and so does a clip past the anchor warm-up in which every pair
+//! failed ([`TrainerError::EveryPairFailed`]): it is not trained on the cycle loss alone.
+//! What the forward pass left out without failing (pairs, windows, anchors, fallbacks)
+//! is counted in the record's `left_out`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -23,6 +26,7 @@ use super::log::{StepRecord, StepSeconds, finite};
 use crate::adam::Adam;
 use crate::baselines::forward;
 use crate::config::TrainConfig;
+use crate::pipeline::SkipCounts;
 use crate::{TrainerError, pipeline};
 use anchorreg::bridge::Tape;
 use anchorreg::pipeline::clip::PreparedClip;
@@ -177,6 +181,7 @@ impl Trainer {
             grad_norm: None,
             clipped: false,
             skipped: None,
+            left_out: SkipCounts::default(),
             seconds: StepSeconds::default(),
         };
         let outcome = self.forward_backward(clip, step, &mut record, inspect);
@@ -209,6 +214,7 @@ impl Trainer {
             forward(&self.net, &self.config, clip, step, true, &mut tape)?;
         record.seconds = StepSeconds::from_stages(&out.times);
         record.anchors = out.anchors;
+        record.left_out = out.skips;
         record.anchor_cycle_error = finite(out.anchor_cycle_error);
         record.cycle = finite(out.cycle_loss);
         record.registration = finite(out.registration_loss);

@@ -223,25 +223,61 @@ mod networks {
 mod modes {
     use super::*;
 
+    /// A network without the distance embedding whose every variable is copied from
+    /// `like`: the two differ by the embedding alone.
+    fn without_embedding_like(like: &FeatureNetwork) -> FeatureNetwork {
+        let net =
+            FeatureNetwork::with_seed(&NetworkConfig::without_distance_embedding(), Device::Cpu, 0)
+                .unwrap();
+        let source = like.var_store().variables();
+        tch::no_grad(|| {
+            for (name, mut var) in net.var_store().variables() {
+                var.copy_(&source[&name]);
+            }
+        });
+        net
+    }
+
     #[test]
-    fn the_geometric_cost_and_the_pose_block_change_the_loss() {
+    fn the_geometric_cost_and_the_pose_block_change_the_loss_and_the_embedding_does_not() {
         let _generator = crate::common::lock_generator();
         let clip = rendered_clip(&tiny_config(Method::SyncMatch));
         let net = network();
-        let run = |method: Method| {
+        let run = |net: &FeatureNetwork, method: Method| {
             let mut tape = Tape::new();
-            baselines::forward(&net, &tiny_config(method), &clip, 0, false, &mut tape)
+            baselines::forward(net, &tiny_config(method), &clip, 0, false, &mut tape)
                 .unwrap()
                 .registration_loss
         };
-        let plain = run(Method::SyncMatch);
-        for method in [Method::SyncMatchGc, Method::SyncMatchPe] {
-            let other = run(method);
+        let plain = run(&net, Method::SyncMatch);
+        // Deterministic: a mode that changes nothing gives the same loss exactly.
+        assert_eq!(run(&net, Method::SyncMatch), plain);
+        let relative = |value: f64| (value - plain).abs() / plain.abs().max(1e-12);
+        let changes = [
+            ("SyncMatchGc", relative(run(&net, Method::SyncMatchGc))),
+            ("SyncMatchPe", relative(run(&net, Method::SyncMatchPe))),
+        ];
+        eprintln!("SyncMatch loss {plain}; relative changes {changes:?}");
+        // Measured relative changes against SyncMatch (loss 0.0478): geometric cost 0.120,
+        // pose block 0.801. The floors are about a tenth of that.
+        for ((name, change), floor) in changes.into_iter().zip([0.012, 0.08]) {
             assert!(
-                (other - plain).abs() > 1e-9 * plain.abs().max(1e-12),
-                "{method:?} equals SyncMatch ({other} vs {plain})"
+                change >= floor,
+                "{name} changes the SyncMatch loss by {change:.2e} relative, under the floor \
+                 {floor}"
             );
         }
+        // SyncMatch matches descriptors with the distance embedding off
+        // (`plain_descriptors`): the same weights without the embedding give the same
+        // loss (measured: exactly the same).
+        let plain_net = without_embedding_like(&net);
+        assert!(net.attention().uses_distance_embedding());
+        assert!(!plain_net.attention().uses_distance_embedding());
+        let without = relative(run(&plain_net, Method::SyncMatch));
+        assert!(
+            without < 1e-6,
+            "SyncMatch depends on the distance embedding: {without:.2e} relative change"
+        );
     }
 }
 

@@ -7,6 +7,7 @@ use anchorreg_network::{FeatureNetwork, NetworkConfig};
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
 use anchorreg_trainer::TrainConfig;
 use anchorreg_trainer::pipeline::forward;
+use anchorreg_trainer::train::step::network_config;
 use tch::{Device, Kind, Tensor};
 
 /// The shared tiny configuration with frames 10 apart and no anchor warm-up, so that every
@@ -61,31 +62,110 @@ fn one_step_gives_gradients_to_the_gru_the_attention_and_every_learned_scalar() 
     }
 }
 
+/// The network a training configuration asks for (`train::step::network_config`, the
+/// distance-embedding switch), with every variable it shares with `like` copied from it:
+/// the two networks then differ by the distance embedding alone.
+fn network_for(config: &TrainConfig, like: &FeatureNetwork) -> FeatureNetwork {
+    let net = network(&network_config(config));
+    let source = like.var_store().variables();
+    tch::no_grad(|| {
+        for (name, mut var) in net.var_store().variables() {
+            var.copy_(&source[&name]);
+        }
+    });
+    net
+}
+
+/// Relative change of `value` against `reference`.
+fn relative_change(value: f64, reference: f64) -> f64 {
+    (value - reference).abs() / reference.abs().max(1e-12)
+}
+
 #[test]
 fn switching_off_a_component_changes_the_computation() {
     let _generator = crate::common::lock_generator();
     let config = tiny_config();
     let clip = rendered_clip(&config);
-    let net = network(&NetworkConfig::default());
-    let run = |config: &TrainConfig| {
+    let net = network_for(&config, &network(&NetworkConfig::default()));
+    assert!(net.attention().uses_distance_embedding());
+    let run = |net: &FeatureNetwork, config: &TrainConfig| {
         let mut tape = Tape::new();
         tch::manual_seed(0);
-        forward(&net, config, &clip, 0, false, &mut tape)
+        forward(net, config, &clip, 0, false, &mut tape)
             .unwrap()
             .registration_loss
     };
-    let full = run(&config);
-    for switch in 0..3 {
+    let full = run(&net, &config);
+    // The forward pass is deterministic: the same configuration gives the same loss, so
+    // any floor above zero separates a component's effect from a no-op.
+    assert_eq!(run(&net, &config), full);
+    let mut changes = Vec::new();
+    for switch in 0..4 {
         let mut ablated = config.clone();
-        match switch {
-            0 => ablated.components.spatial_coherence = false,
-            1 => ablated.components.geometric_cost = false,
-            _ => ablated.components.pose_block = false,
+        let name = match switch {
+            0 => {
+                ablated.components.spatial_coherence = false;
+                "spatial coherence"
+            }
+            1 => {
+                ablated.components.geometric_cost = false;
+                "geometric cost"
+            }
+            2 => {
+                ablated.components.pose_block = false;
+                "pose block"
+            }
+            _ => {
+                ablated.components.distance_embedding = false;
+                "distance embedding"
+            }
+        };
+        let ablated_net = network_for(&ablated, &net);
+        assert_eq!(
+            ablated_net.attention().uses_distance_embedding(),
+            ablated.components.distance_embedding,
+            "{name}: the network does not follow the distance-embedding switch"
+        );
+        let value = run(&ablated_net, &ablated);
+        changes.push((name, value, relative_change(value, full)));
+    }
+    // The pose block's GRU, apart from its synchronization step: a network whose GRU head
+    // predicts no update changes the loss with the pose block on, and nothing without it.
+    let still = network_for(&config, &net);
+    tch::no_grad(|| {
+        for (name, mut var) in still.var_store().variables() {
+            if name.starts_with("pose_gru.head.1.") {
+                let _ = var.zero_();
+            }
         }
-        let value = run(&ablated);
+    });
+    let gru_change = relative_change(run(&still, &config), full);
+    // Measured 7.5e-5 (the untrained head is initialized small, std 1e-3); the floor is a
+    // tenth of it, and a no-op changes nothing (the pass is deterministic, see above).
+    assert!(
+        gru_change >= 7e-6,
+        "the GRU's update changed the loss by {gru_change:.2e} relative, under the floor 7e-6"
+    );
+    let mut kabsch_only = config.clone();
+    kabsch_only.components.pose_block = false;
+    assert_eq!(
+        run(&still, &kabsch_only),
+        run(&net, &kabsch_only),
+        "without the pose block the GRU still changes the loss"
+    );
+    eprintln!(
+        "full {full}; ablated (name, loss, relative change) {changes:?}; GRU update {gru_change:.2e}"
+    );
+    // Measured relative changes of the registration loss (0.178 with everything on):
+    // spatial coherence 0.186, geometric cost 0.353, pose block 1.97e-3 (mostly its
+    // synchronization step; the GRU's own share is checked above), distance embedding
+    // 8.6e-3. The floors are about a tenth of that.
+    let floors = [0.02, 0.035, 2e-4, 8e-4];
+    for ((name, value, change), floor) in changes.into_iter().zip(floors) {
         assert!(
-            (value - full).abs() > 1e-9 * full.abs().max(1e-12),
-            "switch {switch} changed nothing ({value} vs {full})"
+            change >= floor,
+            "switching off the {name} changed the loss by {change:.2e} relative ({value} vs \
+             {full}), under the floor {floor}"
         );
     }
 }

@@ -228,6 +228,35 @@ mod non_finite {
     }
 
     #[test]
+    fn a_step_in_which_every_pair_failed_is_skipped_not_trained_on_the_cycle_loss() {
+        let _generator = lock_generator();
+        let config = tiny_config();
+        let mut clip = fixed_clip(&config);
+        // Only view 0 keeps valid coarse cells: no anchor is seen with depth in two views,
+        // so no pair has a pixel-matching problem.
+        for grid in &mut clip.quarter[1..] {
+            grid.valid.iter_mut().for_each(|v| *v = false);
+        }
+        let mut trainer = Trainer::new(&config, Device::Cpu).unwrap();
+        let before = snapshot(&trainer);
+        let record = trainer.train_step(&clip).unwrap();
+        let why = record.skipped.expect("the step is skipped");
+        assert!(why.contains("every pair failed"), "{why}");
+        assert!(why.contains("\"anchor_pairs\":3"), "{why}");
+        assert!(same(&before, &snapshot(&trainer)));
+        assert_eq!((trainer.step(), trainer.skipped()), (1, 1));
+
+        // A healthy clip trains, and its record counts what was left out (here nothing
+        // stops a pair, so no pair is unmatched).
+        let record = trainer.train_step(&fixed_clip(&config)).unwrap();
+        assert!(record.skipped.is_none(), "{:?}", record.skipped);
+        assert_eq!(record.left_out.pairs_unmatched, 0, "{:?}", record.left_out);
+        assert_eq!(record.left_out.anchor_sync, 0, "{:?}", record.left_out);
+        let line = serde_json::to_string(&record).unwrap();
+        assert!(line.contains("\"left_out\":{"), "{line}");
+    }
+
+    #[test]
     fn a_non_finite_parameter_is_never_written_into_a_checkpoint() {
         let _generator = lock_generator();
         let dir = scratch("nan-checkpoint");
