@@ -150,36 +150,72 @@ fn registrations_from_several_threads_equal_those_one_after_another() {
     assert!(sequential.windows(2).all(|w| w[0] == w[1]));
 }
 
+/// Rendered pairs with ground truth: four scenes, 10 frames apart.
+fn rendered_pairs() -> Vec<(RgbdFrame, RgbdFrame)> {
+    let settings = RenderSettings::square(128).unwrap();
+    (0..4)
+        .map(|seed| {
+            let scene = SyntheticSequence::generate(
+                20 + seed,
+                12,
+                &settings,
+                &SequenceConfig::for_image(128, 128),
+                None,
+            )
+            .unwrap();
+            (scene.frame(0).unwrap(), scene.frame(10).unwrap())
+        })
+        .collect()
+}
+
 #[test]
-fn the_test_time_inner_iterations_change_the_pose_and_keep_it_finite() {
-    let (source, target) = frames();
-    let mut registrar = registrar();
+fn the_test_time_inner_iterations_keep_the_default_models_pose_near_the_truth() {
     // 128 x 128 input keeps the test fast; the option does not depend on the size.
     let paper_config = RegistrarConfig {
         image_size: 128,
         ..RegistrarConfig::default()
     };
-    registrar.set_config(paper_config);
-    let paper = registrar.register(&source, &target).unwrap();
-    assert_eq!(paper.times.inner, 0.0);
-    registrar.set_config(RegistrarConfig {
-        inner_iterations: 2,
-        ..paper_config
-    });
-    let refined = registrar.register(&source, &target).unwrap();
-    let (a, b) = (paper.t_ij, refined.t_ij);
-    assert!(b.translation.iter().all(|v| v.is_finite()));
-    assert!(b.rotation.log().iter().all(|v| v.is_finite()));
-    let change =
-        (a.translation - b.translation).norm() + (a.rotation.inverse() * b.rotation).log().norm();
+    let mut registrar = anchorreg::default_model::registrar(paper_config).unwrap();
+    let (mut paper_error, mut refined_error) = ((0.0, 0.0), (0.0, 0.0));
+    for (source, target) in rendered_pairs() {
+        let truth = source.ground_truth_to(&target).unwrap();
+        registrar.set_config(paper_config);
+        let paper = registrar.register(&source, &target).unwrap();
+        assert_eq!(paper.times.inner, 0.0);
+        registrar.set_config(RegistrarConfig {
+            inner_iterations: 2,
+            ..paper_config
+        });
+        let refined = registrar.register(&source, &target).unwrap();
+        assert!(refined.times.inner > 0.0);
+        assert_eq!(refined.status, RegistrationStatus::Ok);
+        // The correspondences and the confidence are those of the paper's path.
+        assert_eq!(refined.correspondences, paper.correspondences);
+        assert_eq!(refined.confidence, paper.confidence);
+        let p = pose_error(&paper.t_ij, &truth).unwrap();
+        let r = pose_error(&refined.t_ij, &truth).unwrap();
+        let (pr, pt, rr, rt) = (p.rotation_deg, p.translation_cm, r.rotation_deg, r.translation_cm);
+        eprintln!("paper {pr:.3} deg {pt:.2} cm; inner {rr:.3} deg {rt:.2} cm");
+        paper_error = (paper_error.0 + pr, paper_error.1 + pt);
+        refined_error = (refined_error.0 + rr, refined_error.1 + rt);
+    }
+    // Measured (summed over the four pairs): the paper's path 1.20 deg / 6.19 cm, two
+    // inner iterations 2.51 deg / 16.66 cm. The option does not improve the default model's
+    // pose (docs/method.md, "Test-time outcomes and threads"), which is why it is off by
+    // default; the test holds what it does do: it moves the pose, and keeps it within
+    // about twice its measured error of the truth, a tenth of the pairs' motion.
     assert!(
-        change > 1e-6,
-        "the inner iterations left the pose unchanged"
+        refined_error != paper_error,
+        "the inner iterations left every pose unchanged"
     );
-    assert!(refined.times.inner > 0.0);
-    // The correspondences and the confidence are those of the paper's path.
-    assert_eq!(refined.correspondences, paper.correspondences);
-    assert_eq!(refined.confidence, paper.confidence);
+    assert!(
+        refined_error.0 < 5.0 && refined_error.1 < 30.0,
+        "summed errors: inner iterations {refined_error:?}, the paper's path {paper_error:?}"
+    );
+    assert!(
+        paper_error.0 < 2.5 && paper_error.1 < 12.0,
+        "summed errors of the paper's path {paper_error:?}"
+    );
 }
 
 #[test]
