@@ -91,6 +91,7 @@ const BENCHES: &[(&str, &str, &str)] = &[
     ("load", "anchorreg-rgbd", "load"),
     ("render", "anchorreg-rgbd", "render"),
     ("network", "anchorreg-network", "network"),
+    ("attention", "anchorreg-network", "attention"),
 ];
 
 /// Runs the benchmarks named `which` (or all), on two threads as recorded in the docs.

@@ -9,14 +9,19 @@
 //!
 //! (the residual `x_p +` is a configuration switch; without distance embedding, the ablation
 //! `Ours-DE`, the `r W_R` terms are omitted). Two kernels evaluate `sum_q a_pq v_q`:
-//! - [`softmax_attention`]: the exact row-wise softmax, memory `O(L^2)` per frame; for the
-//!   token sets of the windows around anchors.
+//! - [`softmax_attention`]: the exact row-wise softmax, memory `O(P L)` for `P` queries
+//!   and `L` keys; [`chunked_softmax_attention`] evaluates it over chunks of at most
+//!   [`SOFTMAX_QUERY_CHUNK`] queries, so that the forward pass never holds more than one
+//!   chunk's `chunk x L` scores besides what autograd keeps (each chunk's softmax, `P x L`
+//!   in all: callers pass only the queries they read, [`FeatureNetwork::refine_at`]).
 //! - [`linear_attention`]: LoFTR's linear attention, which replaces `exp(q.k / sqrt(d))` by
 //!   `phi(q) . phi(k)` with `phi(x) = elu(x) + 1`, so that
 //!   `z_p = phi(q_p) (sum_q phi(k_q) v_q^T) / (phi(q_p) . sum_q phi(k_q))`; memory `O(L d)`,
 //!   for all pixels of a 1/2-resolution map.
 //!
 //! Both are equivariant to permutations of the tokens. Keys can be masked out (padding).
+//!
+//! [`FeatureNetwork::refine_at`]: crate::FeatureNetwork::refine_at
 
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
@@ -72,6 +77,37 @@ pub fn softmax_attention(q: &Tensor, k: &Tensor, v: &Tensor, key_valid: Option<&
         None => scores,
     };
     scores.softmax(-1, Kind::Float).matmul(v)
+}
+
+/// Queries per chunk of [`chunked_softmax_attention`]: one chunk's scores take
+/// `256 L` floats, 16 MiB at the `L = 16384` tokens of a 256 px input's 1/2-resolution map.
+pub const SOFTMAX_QUERY_CHUNK: i64 = 256;
+
+/// [`softmax_attention`] of `q [B, P, d]` against `k, v [B, L, d]` over chunks of at most
+/// `chunk` queries, concatenated: the same values (each query's row is computed alone),
+/// with at most `chunk x L` scores per batch entry alive at once in the forward pass.
+/// Autograd keeps each chunk's softmax for the backward, `P x L` in all, never `L x L`
+/// unless every token is a query.
+pub fn chunked_softmax_attention(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    key_valid: Option<&Tensor>,
+    chunk: i64,
+) -> Tensor {
+    let queries = q.size()[1];
+    let chunk = chunk.max(1);
+    if queries <= chunk {
+        return softmax_attention(q, k, v, key_valid);
+    }
+    let parts: Vec<Tensor> = (0..queries)
+        .step_by(chunk as usize)
+        .map(|start| {
+            let rows = q.narrow(1, start, chunk.min(queries - start));
+            softmax_attention(&rows, k, v, key_valid)
+        })
+        .collect();
+    Tensor::cat(&parts, 1)
 }
 
 /// Linear attention (LoFTR, `phi(x) = elu(x) + 1`) over `[B, L, d]` tensors, keys where
@@ -209,7 +245,7 @@ impl AnchorAttention {
             }
         }
         let attended = if softmax {
-            softmax_attention(&q, &k, &v, key_valid.as_ref())
+            chunked_softmax_attention(&q, &k, &v, key_valid.as_ref(), SOFTMAX_QUERY_CHUNK)
         } else {
             linear_attention(&q, &k, &v, key_valid.as_ref())
         };
@@ -264,6 +300,98 @@ mod tests {
             let noise = randn(&[2, 5, 8]) * valid.logical_not().to_kind(Kind::Float).unsqueeze(-1);
             let again = kernel(&q, &(&k + &noise), &(&v + &noise), Some(&valid));
             assert!(max_abs_diff(&masked, &again) < 1e-5);
+        }
+    }
+
+    /// The dense reference, written out: `softmax(q k^T / sqrt(d))` with masked keys at
+    /// `-inf`, in `f64`.
+    fn dense_reference(q: &Tensor, k: &Tensor, v: &Tensor, valid: Option<&Tensor>) -> Tensor {
+        let (q, k, v) = (
+            q.to_kind(Kind::Double),
+            k.to_kind(Kind::Double),
+            v.to_kind(Kind::Double),
+        );
+        let d = q.size()[2] as f64;
+        let mut e = q.matmul(&k.transpose(1, 2)) / d.sqrt();
+        if let Some(valid) = valid {
+            e = e.masked_fill(&valid.logical_not().unsqueeze(1), f64::NEG_INFINITY);
+        }
+        let a = (&e - e.amax([-1].as_slice(), true)).exp();
+        let a = &a / a.sum_dim_intlist([-1].as_slice(), true, Kind::Double);
+        a.matmul(&v)
+    }
+
+    /// Values and the gradients of `sum(out * weight)` with respect to `q`, `k`, `v`.
+    fn value_and_gradients(
+        kernel: impl Fn(&Tensor, &Tensor, &Tensor) -> Tensor,
+        inputs: [&Tensor; 3],
+        weight: &Tensor,
+    ) -> (Tensor, [Tensor; 3]) {
+        let leaves: Vec<Tensor> = inputs
+            .iter()
+            .map(|t| t.detach().copy().set_requires_grad(true))
+            .collect();
+        let out = kernel(&leaves[0], &leaves[1], &leaves[2]);
+        (out.to_kind(Kind::Double) * weight)
+            .sum(Kind::Double)
+            .backward();
+        let grads = [0, 1, 2].map(|i| leaves[i].grad().to_kind(Kind::Double));
+        (out.detach().to_kind(Kind::Double), grads)
+    }
+
+    #[test]
+    fn chunked_softmax_equals_the_dense_reference_in_values_and_gradients() {
+        tch::manual_seed(11);
+        // 23 queries in chunks of 5: five chunks, the last one short; 17 keys, four of
+        // them masked, in two batch entries with different masks.
+        let (q, k, v) = (randn(&[2, 23, 8]), randn(&[2, 17, 8]), randn(&[2, 17, 8]));
+        let mut mask = vec![true; 34];
+        for i in [3, 9, 16, 17 + 0, 17 + 5, 17 + 6] {
+            mask[i] = false;
+        }
+        let valid = Tensor::from_slice(&mask).view([2, 17]);
+        let weight = randn(&[2, 23, 8]).to_kind(Kind::Double);
+        for (chunk, valid) in [(5, Some(&valid)), (5, None), (7, Some(&valid)), (64, None)] {
+            let (reference, reference_grads) = value_and_gradients(
+                |q, k, v| dense_reference(q, k, v, valid),
+                [&q, &k, &v],
+                &weight,
+            );
+            let (chunked, chunked_grads) = value_and_gradients(
+                |q, k, v| chunked_softmax_attention(q, k, v, valid, chunk),
+                [&q, &k, &v],
+                &weight,
+            );
+            assert!(
+                max_abs_diff(&chunked, &reference) < 1e-5,
+                "chunk {chunk}: values differ by {}",
+                max_abs_diff(&chunked, &reference)
+            );
+            for (name, (a, b)) in ["q", "k", "v"]
+                .iter()
+                .zip(chunked_grads.iter().zip(&reference_grads))
+            {
+                let diff = max_abs_diff(a, b);
+                assert!(diff < 1e-5, "chunk {chunk}: d/d{name} differs by {diff}");
+            }
+            if let Some(valid) = valid {
+                // Masked keys and values receive no gradient.
+                let masked = valid.logical_not().unsqueeze(-1).to_kind(Kind::Double);
+                for g in &chunked_grads[1..] {
+                    assert_eq!((g * &masked).abs().sum(Kind::Double).double_value(&[]), 0.0);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_chunk_size_gives_the_unchunked_values() {
+        tch::manual_seed(12);
+        let (q, k, v) = (randn(&[1, 10, 4]), randn(&[1, 6, 4]), randn(&[1, 6, 4]));
+        for chunk in [1, 3, 4, 10, 11] {
+            let out = chunked_softmax_attention(&q, &k, &v, None, chunk);
+            assert_eq!(out.size(), vec![1, 10, 4]);
+            assert!(max_abs_diff(&out, &softmax_attention(&q, &k, &v, None)) < 1e-6);
         }
     }
 

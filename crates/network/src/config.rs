@@ -149,7 +149,8 @@ impl Default for BackboneConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AttentionMode {
-    /// Exact row-wise softmax; memory quadratic in the token count.
+    /// Exact row-wise softmax (the paper), evaluated over chunks of queries; memory
+    /// `chunk x L` in the forward pass and `P x L` kept for the backward of `P` queries.
     Softmax,
     /// Linear attention with the `elu(x) + 1` feature map (LoFTR); memory linear in the
     /// token count.
@@ -197,9 +198,7 @@ impl Default for AttentionConfig {
             embedding_dim: 64,
             sigma_d: 0.2,
             learn_sigma_d: false,
-            mode: AttentionMode::Auto {
-                max_softmax_tokens: 1024,
-            },
+            mode: AttentionMode::Softmax,
             residual: true,
         }
     }

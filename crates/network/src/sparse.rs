@@ -16,10 +16,15 @@
 //! too (`B^T` is the adjoint of the upsampling, libtorch's `upsample_bilinear2d_backward`).
 //! Only the queries, the residual and the output are computed per chosen pixel. The result
 //! equals the gathered rows of the full map up to `f32` rounding.
+//!
+//! With the exact softmax the queries are computed at the chosen pixels only and attend
+//! to every pixel in chunks ([`crate::attention::chunked_softmax_attention`]);
+//! [`FeatureNetwork::refine_map_at`] scatters such rows into a full map for training.
 
 use tch::nn::Module;
 use tch::{Kind, Tensor};
 
+use crate::attention::{SOFTMAX_QUERY_CHUNK, chunked_softmax_attention};
 use crate::config::FEATURE_CHANNELS;
 use crate::embedding::AnchorGeometry;
 use crate::model::FeatureNetwork;
@@ -116,15 +121,7 @@ impl FeatureNetwork {
         let device = self.device();
         let attention = &self.attention;
         if self.config.attention.mode.uses_softmax(length as usize) {
-            let full = self.refine(features, geometry)?.view([n, c, length]);
-            return Ok(pixels
-                .iter()
-                .enumerate()
-                .map(|(i, list)| {
-                    let index = Tensor::from_slice(list).to_device(device);
-                    full.get(i as i64).index_select(1, &index).transpose(0, 1)
-                })
-                .collect());
+            return self.softmax_rows_at(features, geometry, pixels);
         }
         let flat = match geometry.filter(|_| attention.uses_distance_embedding()) {
             Some(g) => Some(g.flatten(n, big_h, big_w, device)?),
@@ -190,6 +187,104 @@ impl FeatureNetwork {
             });
         }
         Ok(out)
+    }
+
+    /// [`Self::refine_at`] with the exact softmax: queries at the chosen pixels only, keys
+    /// and values at every pixel of the frame, over chunks of
+    /// [`SOFTMAX_QUERY_CHUNK`] queries ([`chunked_softmax_attention`]). Memory: one chunk's
+    /// `chunk x L` scores in the forward pass, and `P x L` kept for the backward, for `P`
+    /// chosen pixels of `L`.
+    fn softmax_rows_at(
+        &self,
+        features: &Tensor,
+        geometry: Option<&AnchorGeometry<'_>>,
+        pixels: &[Vec<i64>],
+    ) -> Result<Vec<Tensor>> {
+        let attention = &self.attention;
+        let device = self.device();
+        let up = self.upsample_features(features)?;
+        let size = up.size();
+        let (n, c, big_h, big_w) = (size[0], size[1], size[2], size[3]);
+        let length = big_h * big_w;
+        let tokens = up.view([n, c, length]).permute([0, 2, 1]);
+        let flat = match geometry.filter(|_| attention.uses_distance_embedding()) {
+            Some(g) => Some(g.flatten(n, big_h, big_w, device)?),
+            None => None,
+        };
+        let distance_term = match (self.embedding_for(flat.as_ref())?, &attention.distance) {
+            (Some(r), Some(w_r)) => Some(r.apply(w_r)),
+            _ => None,
+        };
+        let keys = tokens.apply(&attention.key);
+        let keys = match &distance_term {
+            Some(rw) => keys + rw,
+            None => keys,
+        };
+        let values = tokens.apply(&attention.value);
+        let mut out = Vec::with_capacity(pixels.len());
+        for (frame, list) in pixels.iter().enumerate() {
+            let i = frame as i64;
+            let index = Tensor::from_slice(list).to_device(device);
+            let x = tokens.get(i).index_select(0, &index);
+            let q = attention.query.forward(&x);
+            let q = match &distance_term {
+                Some(rw) => q + rw.get(i).index_select(0, &index),
+                None => q,
+            };
+            let attended = chunked_softmax_attention(
+                &q.unsqueeze(0),
+                &keys.narrow(0, i, 1),
+                &values.narrow(0, i, 1),
+                None,
+                SOFTMAX_QUERY_CHUNK,
+            )
+            .squeeze_dim(0);
+            out.push(if attention.config.residual {
+                x + attended
+            } else {
+                attended
+            });
+        }
+        Ok(out)
+    }
+
+    /// `Z_i` as a full `[N, 128, 2h, 2w]` map in which only the pixels `pixels[i]` of each
+    /// frame are attended ([`Self::refine_at`]); every other pixel holds the upsampled
+    /// feature `x_p` unattended and must not be read. This is how training computes the
+    /// exact softmax only for the query pixels its windows read while keeping the map
+    /// layout the matching indexes. Repeated pixels are attended once.
+    pub fn refine_map_at(
+        &self,
+        features: &Tensor,
+        geometry: Option<&AnchorGeometry<'_>>,
+        pixels: &[Vec<i64>],
+    ) -> Result<Tensor> {
+        let distinct: Vec<Vec<i64>> = pixels
+            .iter()
+            .map(|list| {
+                let mut list = list.clone();
+                list.sort_unstable();
+                list.dedup();
+                list
+            })
+            .collect();
+        let rows = self.refine_at(features, geometry, &distinct)?;
+        let up = self.upsample_features(features)?;
+        let size = up.size();
+        let (n, c, big_h, big_w) = (size[0], size[1], size[2], size[3]);
+        let flat = up.view([n, c, big_h * big_w]);
+        let device = self.device();
+        let frames: Vec<Tensor> = distinct
+            .iter()
+            .zip(&rows)
+            .enumerate()
+            .map(|(i, (list, rows))| {
+                let index = Tensor::from_slice(list).to_device(device);
+                flat.get(i as i64)
+                    .index_copy(1, &index, &rows.transpose(0, 1))
+            })
+            .collect();
+        Ok(Tensor::stack(&frames, 0).view([n, c, big_h, big_w]))
     }
 
     /// Descriptors of `Z_i` rows (`[P, 128]`, e.g. from [`Self::refine_at`]) for the
@@ -286,16 +381,70 @@ mod tests {
     }
 
     #[test]
-    fn softmax_mode_falls_back_to_the_full_map() {
+    fn softmax_rows_at_chosen_pixels_equal_the_full_map_in_values_and_gradients() {
         let mut config = NetworkConfig::default();
         config.attention.mode = AttentionMode::Softmax;
-        config.attention.distance_embedding = false;
-        let net = FeatureNetwork::with_seed(&config, Device::Cpu, 6).unwrap();
-        let features = Tensor::randn([1, FEATURE_CHANNELS, 3, 3], (Kind::Float, Device::Cpu));
-        let full = tch::no_grad(|| net.refine(&features, None)).unwrap();
-        let pixels = vec![vec![0, 5, 35]];
-        let sparse = tch::no_grad(|| net.refine_at(&features, None, &pixels)).unwrap();
-        assert!(max_abs_diff(&sparse[0], &gathered(&full, 0, &pixels[0])) < 1e-5);
+        for distance_embedding in [true, false] {
+            config.attention.distance_embedding = distance_embedding;
+            let net = FeatureNetwork::with_seed(&config, Device::Cpu, 6).unwrap();
+            // 24 x 24 = 576 tokens: three chunks of 256 queries for frame 1's every pixel.
+            let (n, h, w) = (2, 12, 12);
+            let features = Tensor::randn([n, FEATURE_CHANNELS, h, w], (Kind::Float, Device::Cpu))
+                .set_requires_grad(true);
+            let (points, valid, anchors) = geometry_tensors(n, h, w, 3);
+            let geometry = AnchorGeometry {
+                points: &points,
+                point_valid: Some(&valid),
+                anchors: &anchors,
+                anchor_valid: None,
+            };
+            let geometry = distance_embedding.then_some(&geometry);
+            let corners = vec![
+                0,
+                2 * w - 1,
+                (2 * h - 1) * 2 * w,
+                4 * h * w - 1,
+                37,
+                37,
+                301,
+            ];
+            let every: Vec<i64> = (0..4 * h * w).collect();
+            let pixels = vec![corners, every];
+
+            let full = net.refine(&features, geometry).unwrap();
+            let sparse = net.refine_at(&features, geometry, &pixels).unwrap();
+            let map = net.refine_map_at(&features, geometry, &pixels).unwrap();
+            assert_eq!(map.size(), full.size());
+            // A fixed random read-out of the chosen pixels: its gradient with respect to
+            // the features must be the same through the full map and the chosen rows.
+            let mut full_objective = Tensor::zeros([], (Kind::Float, Device::Cpu));
+            let mut map_objective = Tensor::zeros([], (Kind::Float, Device::Cpu));
+            for (frame, list) in pixels.iter().enumerate() {
+                let expected = gathered(&full, frame as i64, list);
+                let error = max_abs_diff(&sparse[frame], &expected);
+                assert!(
+                    error < 1e-4,
+                    "DE {distance_embedding}, frame {frame}: {error}"
+                );
+                let from_map = gathered(&map, frame as i64, list);
+                assert!(max_abs_diff(&from_map, &expected) < 1e-4);
+                let weight = Tensor::randn(expected.size(), (Kind::Float, Device::Cpu));
+                full_objective += (&expected * &weight).sum(Kind::Float);
+                map_objective += (&from_map * &weight).sum(Kind::Float);
+            }
+            let grad_full = Tensor::run_backward(&[full_objective], &[&features], false, false);
+            let grad_map = Tensor::run_backward(&[map_objective], &[&features], false, false);
+            let error = max_abs_diff(&grad_map[0], &grad_full[0]);
+            let scale = grad_full[0].abs().max().double_value(&[]);
+            assert!(
+                error < 1e-4 * scale.max(1.0),
+                "DE {distance_embedding}: gradients differ by {error} at {scale}"
+            );
+            // Pixels no window reads hold the unattended upsampled features.
+            let up = net.upsample_features(&features).unwrap();
+            let unread: Vec<i64> = (0..4 * h * w).filter(|p| !pixels[0].contains(p)).collect();
+            assert!(max_abs_diff(&gathered(&map, 0, &unread), &gathered(&up, 0, &unread)) < 1e-6);
+        }
     }
 
     #[test]

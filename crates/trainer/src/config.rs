@@ -102,6 +102,43 @@ pub struct PipelineConfig {
     pub cycle_weight: f64,
     /// Random probe vectors of the stochastic cycle-consistency estimate (0: exact).
     pub cycle_probes: usize,
+    /// The attention kernel of `Z` (paper: the exact softmax). A configuration without
+    /// the field was written before it existed and means `auto`, the kernel it trained.
+    #[serde(default = "AttentionKernel::before_the_field")]
+    pub attention: AttentionKernel,
+}
+
+/// Which kernel evaluates the anchor-aware attention during training (the network's
+/// [`anchorreg_network::AttentionMode`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AttentionKernel {
+    /// The paper's softmax at every resolution, computed for the pixels the windows read.
+    Softmax,
+    /// LoFTR's linear attention (`elu + 1` feature maps) over the full map.
+    Linear,
+    /// Exact softmax up to 1024 tokens a frame, linear above: the kernel of runs and
+    /// models trained before the field existed (the default model among them).
+    Auto,
+}
+
+impl AttentionKernel {
+    /// What a configuration without the field means.
+    fn before_the_field() -> Self {
+        Self::Auto
+    }
+
+    /// The network's attention mode for this kernel.
+    pub fn mode(self) -> anchorreg_network::AttentionMode {
+        use anchorreg_network::AttentionMode;
+        match self {
+            Self::Softmax => AttentionMode::Softmax,
+            Self::Linear => AttentionMode::Linear,
+            Self::Auto => AttentionMode::Auto {
+                max_softmax_tokens: 1024,
+            },
+        }
+    }
 }
 
 /// Optimizer, schedule and bookkeeping.
@@ -172,6 +209,7 @@ impl TrainConfig {
                 loss_decay: 0.8,
                 cycle_weight: 0.1,
                 cycle_probes: 0,
+                attention: AttentionKernel::Softmax,
             },
             optim: OptimConfig {
                 learning_rate: 5e-4,

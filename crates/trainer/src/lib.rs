@@ -18,6 +18,6 @@ pub mod progress;
 pub mod train;
 
 pub use adam::Adam;
-pub use config::{Components, Method, TrainConfig};
+pub use config::{AttentionKernel, Components, Method, TrainConfig};
 pub use error::TrainerError;
 pub use progress::{NoProgress, Progress};

@@ -20,7 +20,9 @@ use anchorreg::pipeline::anchors::{
     refine_anchors,
 };
 use anchorreg::pipeline::clip::PreparedClip;
-use anchorreg::pipeline::inner::{PixelSettings, match_pair, to_se3, update_pose};
+use anchorreg::pipeline::inner::{
+    PixelSettings, match_pair, to_se3, update_pose, window_pixel_union,
+};
 
 /// Seconds spent in each stage of a forward pass.
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
@@ -193,9 +195,16 @@ pub fn forward(
                 anchors: &anchor_points,
                 anchor_valid: Some(&anchor_valid),
             };
-            net.refine(&backbone.features, Some(&geometry))?
+            refine(
+                net,
+                &backbone.features,
+                Some(&geometry),
+                &anchors,
+                clip,
+                pipe.window,
+            )?
         } else {
-            net.refine(&backbone.features, None)?
+            refine(net, &backbone.features, None, &anchors, clip, pipe.window)?
         };
         let fine_descriptors = net.fine_descriptors(&fine)?;
         times.fine_matching += clock.elapsed().as_secs_f64();
@@ -391,6 +400,28 @@ pub fn forward(
         times,
         skips,
     })
+}
+
+/// `Z` on the 1/2-resolution map. With the exact softmax only the pixels the windows read
+/// attend (queries there, keys everywhere: [`FeatureNetwork::refine_map_at`]), so neither
+/// the forward pass nor what autograd keeps holds a tokens x tokens matrix; linear
+/// attention costs `O(L)` and runs over the full map.
+fn refine(
+    net: &FeatureNetwork,
+    features: &Tensor,
+    geometry: Option<&anchorreg_network::AnchorGeometry<'_>>,
+    anchors: &Anchors,
+    clip: &PreparedClip,
+    window: usize,
+) -> Result<Tensor, TrainerError> {
+    let grid = &clip.half[0];
+    let tokens = grid.width * grid.height;
+    if net.config().attention.mode.uses_softmax(tokens) {
+        let pixels = window_pixel_union(anchors, &clip.half, window);
+        Ok(net.refine_map_at(features, geometry, &pixels)?)
+    } else {
+        Ok(net.refine(features, geometry)?)
+    }
 }
 
 /// The error of a step past the anchor warm-up in which no pair gave a registration term.

@@ -110,6 +110,32 @@ pub struct PixelSettings<'a> {
     pub geometric_scale_px: f64,
 }
 
+/// Every pixel of each view that [`match_pair`] reads for some pair: the union of the
+/// windows of side `window` around the view's anchors shared with another view, as flat
+/// `y * width + x` indices of the view's grid, sorted. The attention's queries are only
+/// needed here ([`anchorreg_network::FeatureNetwork::refine_map_at`]).
+pub fn window_pixel_union(anchors: &Anchors, grids: &[PointGrid], window: usize) -> Vec<Vec<i64>> {
+    let views = grids.len();
+    (0..views)
+        .map(|v| {
+            let mut read = vec![false; grids[v].width * grids[v].height];
+            for a in 0..anchors.len() {
+                let shared_elsewhere = (0..views).any(|u| u != v && anchors.points[a][u].is_some());
+                if let (Some(c), Some(_), true) =
+                    (anchors.pixels[a][v], anchors.points[a][v], shared_elsewhere)
+                {
+                    for p in window_pixels(&grids[v], &c, window) {
+                        read[p] = true;
+                    }
+                }
+            }
+            (0..read.len() as i64)
+                .filter(|&p| read[p as usize])
+                .collect()
+        })
+        .collect()
+}
+
 /// Pixels of the window of side `w` centred (rounded, clamped inside the grid) at `c`.
 fn window_pixels(grid: &PointGrid, c: &Point2<f64>, w: usize) -> Vec<usize> {
     let half = (w / 2) as i64;

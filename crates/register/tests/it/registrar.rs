@@ -194,7 +194,12 @@ fn the_test_time_inner_iterations_keep_the_default_models_pose_near_the_truth() 
         assert_eq!(refined.confidence, paper.confidence);
         let p = pose_error(&paper.t_ij, &truth).unwrap();
         let r = pose_error(&refined.t_ij, &truth).unwrap();
-        let (pr, pt, rr, rt) = (p.rotation_deg, p.translation_cm, r.rotation_deg, r.translation_cm);
+        let (pr, pt, rr, rt) = (
+            p.rotation_deg,
+            p.translation_cm,
+            r.rotation_deg,
+            r.translation_cm,
+        );
         eprintln!("paper {pr:.3} deg {pt:.2} cm; inner {rr:.3} deg {rt:.2} cm");
         paper_error = (paper_error.0 + pr, paper_error.1 + pt);
         refined_error = (refined_error.0 + rr, refined_error.1 + rt);

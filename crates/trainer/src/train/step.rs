@@ -41,13 +41,15 @@ pub fn step_seed(seed: u64, step: usize) -> i64 {
 }
 
 /// The network configuration a training configuration asks for (the ablation switch of
-/// the distance embedding).
+/// the distance embedding, the attention kernel).
 pub fn network_config(config: &TrainConfig) -> NetworkConfig {
-    if config.components.distance_embedding {
+    let mut network = if config.components.distance_embedding {
         NetworkConfig::default()
     } else {
         NetworkConfig::without_distance_embedding()
-    }
+    };
+    network.attention.mode = config.pipeline.attention.mode();
+    network
 }
 
 /// The network, the optimizer and the step counter of a run.
