@@ -204,3 +204,110 @@ fn a_weights_file_without_its_training_configuration_serves_the_test_time_path_o
     assert!(stderr.contains("train-config.toml"), "{stderr}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A 4x4 pose file read by hand (row-major, camera-to-world), independent of the loaders.
+fn pose_file(path: &std::path::Path) -> nalgebra::Matrix4<f64> {
+    let values: Vec<f64> = std::fs::read_to_string(path)
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    nalgebra::Matrix4::from_row_slice(&values[..16])
+}
+
+#[test]
+fn the_default_model_on_the_sun3d_sample_scores_what_the_pose_files_say() {
+    use anchorreg_rgbd::samples::{SUN3D_OFFICE_FRAGMENT, sample_dir};
+    let dir = scratch("sun3d");
+    let dataset = sample_dir(SUN3D_OFFICE_FRAGMENT);
+    let out = dir.join("out");
+    let run = eval(&[
+        "--dataset",
+        dataset.to_str().unwrap(),
+        "--gap",
+        "20",
+        "--sliding",
+        "--checkpoint",
+        "default",
+        "--size",
+        "128",
+        "--device",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let summaries = read_summaries(&out).unwrap();
+    let records: Vec<PairRecord> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("pairs.json")).unwrap()).unwrap();
+    let ours = &summaries[0];
+    let identity = summaries.iter().find(|s| s.method == "identity").unwrap();
+    assert_eq!(ours.pairs, records.len());
+    assert!(records.len() >= 20, "{} pairs", records.len());
+
+    // The identity's errors are the ground-truth motions, computed here from the pose
+    // files themselves: T_ij = inv(T_wc_j) T_wc_i.
+    let mut frames: Vec<PathBuf> = std::fs::read_dir(&dataset)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with(".pose.txt"))
+        .collect();
+    frames.sort();
+    let mut motion_deg: Vec<f64> = records
+        .iter()
+        .map(|r| {
+            let (wi, wj) = (pose_file(&frames[r.i]), pose_file(&frames[r.j]));
+            let t_ij = wj.try_inverse().unwrap() * wi;
+            let trace = t_ij.fixed_view::<3, 3>(0, 0).trace();
+            ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+        })
+        .collect();
+    motion_deg.sort_by(f64::total_cmp);
+    let median = if motion_deg.len() % 2 == 1 {
+        motion_deg[motion_deg.len() / 2]
+    } else {
+        (motion_deg[motion_deg.len() / 2 - 1] + motion_deg[motion_deg.len() / 2]) / 2.0
+    };
+    // (To 1e-4 deg: the loader projects the stored matrices onto rotations.)
+    approx::assert_abs_diff_eq!(identity.pose.rotation_deg.median, median, epsilon = 1e-3);
+
+    // The summary's accuracies are the fractions of the listed pairs.
+    for accuracy in &ours.pose.rotation_deg.accuracy {
+        let within = records
+            .iter()
+            .filter(|r| r.error.rotation_deg <= accuracy.threshold)
+            .count();
+        approx::assert_relative_eq!(
+            accuracy.percent,
+            100.0 * within as f64 / records.len() as f64,
+            max_relative = 1e-9
+        );
+    }
+    // And the model registers these real frames: measured R@5 100 %, medians 1.49 deg /
+    // 5.55 cm against the identity's 3.86 deg / 29.5 cm (a pose or a ground truth read in
+    // the wrong convention would have the identity's errors or worse).
+    let r5 = ours
+        .pose
+        .rotation_deg
+        .accuracy
+        .iter()
+        .find(|a| a.threshold == 5.0)
+        .unwrap()
+        .percent;
+    eprintln!(
+        "ours: R@5 {r5}, R med {}, t med {}; identity R med {}, t med {}",
+        ours.pose.rotation_deg.median,
+        ours.pose.translation_cm.median,
+        identity.pose.rotation_deg.median,
+        identity.pose.translation_cm.median
+    );
+    assert!(r5 >= 90.0, "R@5 {r5}");
+    assert!(ours.pose.rotation_deg.median < 0.5 * identity.pose.rotation_deg.median);
+    assert!(ours.pose.translation_cm.median < 0.5 * identity.pose.translation_cm.median);
+    assert_eq!(ours.failures, 0);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
