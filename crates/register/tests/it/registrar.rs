@@ -208,17 +208,17 @@ fn the_test_time_inner_iterations_keep_the_default_models_pose_near_the_truth() 
     // inner iterations 2.51 deg / 16.66 cm. The option does not improve the default model's
     // pose (docs/method.md, "Test-time outcomes and threads"), which is why it is off by
     // default; the test holds what it does do: it moves the pose, and keeps it within
-    // about twice its measured error of the truth, a tenth of the pairs' motion.
+    // 1.5 times its measured error of the truth.
     assert!(
         refined_error != paper_error,
         "the inner iterations left every pose unchanged"
     );
     assert!(
-        refined_error.0 < 5.0 && refined_error.1 < 30.0,
+        refined_error.0 < 3.8 && refined_error.1 < 25.0,
         "summed errors: inner iterations {refined_error:?}, the paper's path {paper_error:?}"
     );
     assert!(
-        paper_error.0 < 2.5 && paper_error.1 < 12.0,
+        paper_error.0 < 1.8 && paper_error.1 < 9.3,
         "summed errors of the paper's path {paper_error:?}"
     );
 }

@@ -17,6 +17,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
 
+/// A tenth of the measured relative change the Sampson term makes to the SyncMatch-GC loss
+/// (0.108).
+const GEOMETRY_FLOOR: f64 = 0.01;
+
 fn tiny_config(method: Method) -> TrainConfig {
     let mut config = TrainConfig::cpu();
     config.method = method;
@@ -267,6 +271,25 @@ mod modes {
                  {floor}"
             );
         }
+        // The geometric term itself, apart from the second round of matching it rides on:
+        // the same SyncMatch-GC with the Sampson error scaled to nothing
+        // (`geometric_scale_px` 1e6) must give another loss.
+        let gc_loss = |scale: f64| {
+            let mut config = tiny_config(Method::SyncMatchGc);
+            config.pipeline.geometric_scale_px = scale;
+            let mut tape = Tape::new();
+            baselines::forward(&net, &config, &clip, 0, false, &mut tape)
+                .unwrap()
+                .registration_loss
+        };
+        let with_geometry = gc_loss(tiny_config(Method::SyncMatchGc).pipeline.geometric_scale_px);
+        let geometry_change = (with_geometry - gc_loss(1e6)).abs() / with_geometry.abs();
+        eprintln!("the Sampson term changes the SyncMatch-GC loss by {geometry_change:.2e}");
+        assert!(
+            geometry_change >= GEOMETRY_FLOOR,
+            "the Sampson term changes the SyncMatch-GC loss by {geometry_change:.2e} \
+             relative, under the floor {GEOMETRY_FLOOR}"
+        );
         // SyncMatch matches descriptors with the distance embedding off
         // (`plain_descriptors`): the same weights without the embedding give the same
         // loss (measured: exactly the same).
