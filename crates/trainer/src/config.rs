@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use anchorreg::pipeline::inner::PoseUpdateForm;
 use serde::{Deserialize, Serialize};
 
 use crate::TrainerError;
@@ -106,6 +107,15 @@ pub struct PipelineConfig {
     /// the field was written before it existed and means `auto`, the kernel it trained.
     #[serde(default = "AttentionKernel::before_the_field")]
     pub attention: AttentionKernel,
+    /// Where the GRU's update is applied (paper: the running pose). A configuration without
+    /// the field was written before it existed and means `kabsch_retraction`.
+    #[serde(default = "pose_update_before_the_field")]
+    pub pose_update: PoseUpdateForm,
+}
+
+/// What a configuration without `pipeline.pose_update` means: the form it trained with.
+fn pose_update_before_the_field() -> PoseUpdateForm {
+    PoseUpdateForm::KabschRetraction
 }
 
 /// Which kernel evaluates the anchor-aware attention during training (the network's
@@ -210,6 +220,7 @@ impl TrainConfig {
                 cycle_weight: 0.1,
                 cycle_probes: 0,
                 attention: AttentionKernel::Softmax,
+                pose_update: PoseUpdateForm::Paper,
             },
             optim: OptimConfig {
                 learning_rate: 5e-4,

@@ -268,6 +268,7 @@ pub fn forward(
                         m,
                         &current[*p],
                         config.components.pose_block,
+                        pipe.pose_update,
                     )? {
                         estimates.push((*p, r, t));
                     } else {

@@ -297,10 +297,25 @@ pub fn kabsch_pose(tape: &mut Tape, pair: &PairMatch) -> Result<(Tensor, Tensor)
     Ok((r, t))
 }
 
+/// Where the GRU's update `xi` is applied (paper, Pose Estimation: `T^{t+1} = T^t Exp(dT)`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseUpdateForm {
+    /// The paper's update of the running pose, `T^{t+1} = T^t Exp(xi)`: the weighted-Kabsch
+    /// estimate enters only as the GRU's observation (its twist `delta_K` relative to
+    /// `T^t` and the correspondences' residuals under `T^t`).
+    #[default]
+    Paper,
+    /// `T^{t+1} = Kabsch(M) Exp(xi)`: the GRU corrects the Kabsch estimate (the form of the
+    /// default model and of runs made before this choice existed).
+    KabschRetraction,
+}
+
 /// The pose update of one matched pair in one inner iteration, from its current estimate
 /// `current` (`T_ij`, camera `i` into camera `j`): weighted Kabsch of the soft
-/// correspondences ([`kabsch_pose`]); with the pose block, the GRU step on the Kabsch
-/// pose (its `hidden` state updated in place) and the retraction `T_kabsch * Exp(xi)`.
+/// correspondences ([`kabsch_pose`]); with the pose block, the GRU step observing the
+/// Kabsch pose (its `hidden` state updated in place) and the retraction of `form`:
+/// `T^t Exp(xi)` ([`PoseUpdateForm::Paper`]) or `T_kabsch Exp(xi)`.
 /// Returns `(R [3,3], t [3])` on the tape, or `None` where Kabsch fails.
 pub fn update_pose(
     tape: &mut Tape,
@@ -309,6 +324,7 @@ pub fn update_pose(
     pair: &PairMatch,
     current: &Se3,
     pose_block: bool,
+    form: PoseUpdateForm,
 ) -> Result<Option<(Tensor, Tensor)>, RegisterError> {
     let Ok((r, t)) = kabsch_pose(tape, pair) else {
         return Ok(None);
@@ -334,7 +350,13 @@ pub fn update_pose(
     let update = gru.step(hidden, &pose_input(&observation)?)?;
     *hidden = update.hidden;
     let twist = update.twist.squeeze_dim(0);
-    let moved = tape.apply(Box::new(RetractOp::default()), &[&r, &t, &twist])?;
+    let (base_r, base_t) = match form {
+        // The running pose is a constant here: the pose passed between iterations is
+        // detached, as in training's inner loop.
+        PoseUpdateForm::Paper => (r_prev.to_device(r.device()), t_prev.to_device(t.device())),
+        PoseUpdateForm::KabschRetraction => (r, t),
+    };
+    let moved = tape.apply(Box::new(RetractOp::default()), &[&base_r, &base_t, &twist])?;
     Ok(Some((moved[0].shallow_clone(), moved[1].shallow_clone())))
 }
 

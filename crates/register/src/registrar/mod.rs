@@ -51,6 +51,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::RegisterError;
 use crate::pipeline::clip::PreparedClip;
+use crate::pipeline::inner::PoseUpdateForm;
 use coarse::{CoarseScratch, coarse_matches};
 use pose::PoseEstimate;
 
@@ -92,6 +93,16 @@ pub struct RegistrarConfig {
     /// single weighted Kabsch.
     #[serde(default)]
     pub robust_iterations: usize,
+    /// Where the optional inner iterations apply the GRU's update: the form the network
+    /// was trained with (the default model: `kabsch_retraction`; see
+    /// [`PoseUpdateForm`]).
+    #[serde(default = "default_pose_update")]
+    pub pose_update: PoseUpdateForm,
+}
+
+/// The default model's pose-update form.
+fn default_pose_update() -> PoseUpdateForm {
+    PoseUpdateForm::KabschRetraction
 }
 
 impl Default for RegistrarConfig {
@@ -115,6 +126,7 @@ impl Default for RegistrarConfig {
             // pairs within 5 cm become 50/50, on SUN3D 15/30 become 29/30; more change
             // nothing (docs/results.md, "Robust re-weighting of the Kabsch").
             robust_iterations: 3,
+            pose_update: default_pose_update(),
         }
     }
 }

@@ -104,7 +104,15 @@ impl Registrar {
             else {
                 return Ok((current, Some(stopped("no window with depth"))));
             };
-            let Some((r, t)) = update_pose(&mut tape, gru, &mut hidden, &pair, &current, true)?
+            let Some((r, t)) = update_pose(
+                &mut tape,
+                gru,
+                &mut hidden,
+                &pair,
+                &current,
+                true,
+                self.config.pose_update,
+            )?
             else {
                 return Ok((current, Some(stopped("the weighted Kabsch found no pose"))));
             };

@@ -2,4 +2,5 @@
 //! libtorch autograd, and the test-time path.
 
 mod bridge;
+mod pose_update;
 mod registrar;
