@@ -136,11 +136,15 @@ pub fn window_pixel_union(anchors: &Anchors, grids: &[PointGrid], window: usize)
         .collect()
 }
 
-/// Pixels of the window of side `w` centred (rounded, clamped inside the grid) at `c`.
+/// Pixels of the window of side `w` centred at `c` (rounded to the nearest pixel, ties
+/// down, clamped inside the grid). Ties down: an anchor at the centre `2u + 0.5` of a
+/// coarse cell's 2x2 fine block gets the block's top-left pixel `2u`, the fine position
+/// test time gives a coarse match, so training and test time centre windows alike.
 fn window_pixels(grid: &PointGrid, c: &Point2<f64>, w: usize) -> Vec<usize> {
     let half = (w / 2) as i64;
-    let cu = (c.x.round() as i64).clamp(half, grid.width as i64 - 1 - half);
-    let cv = (c.y.round() as i64).clamp(half, grid.height as i64 - 1 - half);
+    let nearest_tie_down = |v: f64| (v - 0.5).ceil() as i64;
+    let cu = nearest_tie_down(c.x).clamp(half, grid.width as i64 - 1 - half);
+    let cv = nearest_tie_down(c.y).clamp(half, grid.height as i64 - 1 - half);
     let mut out = Vec::with_capacity(w * w);
     for dv in -half..=half {
         for du in -half..=half {
@@ -391,4 +395,32 @@ pub fn from_se3(pose: &Se3) -> (Tensor, Tensor) {
         .collect();
     let t: Vec<f32> = pose.translation.iter().map(|v| *v as f32).collect();
     (Tensor::from_slice(&r).view([3, 3]), Tensor::from_slice(&t))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use anchorreg_geometry::PinholeCamera;
+
+    #[test]
+    fn a_coarse_cell_centre_gets_the_top_left_pixel_and_others_the_nearest() {
+        let grid = PointGrid {
+            width: 16,
+            height: 16,
+            points: vec![[0.0, 0.0, 1.0]; 256],
+            valid: vec![true; 256],
+            camera: PinholeCamera::new(10.0, 10.0, 8.0, 8.0, 16, 16).unwrap(),
+        };
+        // Cell (3, 4) of the 1/4 grid: its fine block is x 6..8, y 8..10, centre (6.5, 8.5).
+        let centre = window_pixels(&grid, &Point2::new(6.5, 8.5), 3);
+        assert_eq!(centre[4], 8 * 16 + 6);
+        for (c, nearest) in [
+            ((6.9, 8.2), (7, 8)),
+            ((6.2, 8.6), (6, 9)),
+            ((7.0, 9.0), (7, 9)),
+        ] {
+            let window = window_pixels(&grid, &Point2::new(c.0, c.1), 3);
+            assert_eq!(window[4], nearest.1 * 16 + nearest.0, "{c:?}");
+        }
+    }
 }
