@@ -346,7 +346,8 @@ mod tests {
         // them masked, in two batch entries with different masks.
         let (q, k, v) = (randn(&[2, 23, 8]), randn(&[2, 17, 8]), randn(&[2, 17, 8]));
         let mut mask = vec![true; 34];
-        for i in [3, 9, 16, 17 + 0, 17 + 5, 17 + 6] {
+        // Keys 3, 9, 16 of entry 0 and 0, 5, 6 of entry 1 (flat index 17 + k).
+        for i in [3, 9, 16, 17, 22, 23] {
             mask[i] = false;
         }
         let valid = Tensor::from_slice(&mask).view([2, 17]);

@@ -298,13 +298,16 @@ pub fn nan_checkpoint() -> &'static Path {
     })
 }
 
+/// Breaks an input in a case's directory and returns the command's arguments.
+pub type Setup = dyn Fn(&Path) -> Vec<String> + Send + Sync;
+
 /// One bad input: its name, the arguments that carry it (made in the case's directory)
 /// and what stderr must contain.
 pub struct Case {
     /// Names the case in failures (and its directory).
     pub name: &'static str,
     /// Breaks the input in the case's directory and returns the command's arguments.
-    pub setup: Box<dyn Fn(&Path) -> Vec<String> + Send + Sync>,
+    pub setup: Box<Setup>,
     /// Substrings stderr must contain: the file or value, and the reason.
     pub expected: Vec<String>,
 }

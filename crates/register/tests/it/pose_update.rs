@@ -50,7 +50,7 @@ fn the_paper_form_moves_the_running_pose_and_the_kabsch_form_the_kabsch_estimate
     tch::no_grad(|| {
         for (name, mut var) in net.var_store().variables() {
             if name.starts_with("pose_gru.head.") {
-                let _ = var.copy_(&(Tensor::randn(var.size(), (Kind::Float, Device::Cpu)) * 0.3));
+                var.copy_(&(Tensor::randn(var.size(), (Kind::Float, Device::Cpu)) * 0.3));
             }
         }
     });
