@@ -65,6 +65,9 @@ pub struct SkipCounts {
     /// Inner iterations whose host-side synchronization failed (the previous absolute
     /// poses were kept).
     pub absolute_sync: usize,
+    /// 1 when a step past the warm-up found no anchor: no pixel matching ran and only the
+    /// cycle loss, the one that makes anchors appear, trained.
+    pub no_anchors: usize,
 }
 
 impl SkipCounts {
@@ -388,7 +391,9 @@ pub fn forward(
         registration_value = registration.double_value(&[]);
         loss += registration;
     } else if !warming_up {
-        return Err(every_pair_failed(&skips));
+        // Without anchors no pose was estimated, so none can be trained on; the cycle loss
+        // still trains, since it is what makes anchors appear.
+        skips.no_anchors = 1;
     }
     Ok(StepOutput {
         loss,

@@ -232,28 +232,49 @@ mod non_finite {
         let _generator = lock_generator();
         let config = tiny_config();
         let mut clip = fixed_clip(&config);
-        // Only view 0 keeps valid coarse cells: no anchor is seen with depth in two views,
-        // so no pair has a pixel-matching problem.
-        for grid in &mut clip.quarter[1..] {
-            grid.valid.iter_mut().for_each(|v| *v = false);
+        // Every fine pixel at one point: the anchors (from the coarse grids) still match,
+        // but each pair's weighted Kabsch is degenerate, so no pair gives a pose.
+        for grid in &mut clip.half {
+            grid.points.iter_mut().for_each(|p| *p = [0.0, 0.0, 1.0]);
         }
         let mut trainer = Trainer::new(&config, Device::Cpu).unwrap();
         let before = snapshot(&trainer);
         let record = trainer.train_step(&clip).unwrap();
         let why = record.skipped.expect("the step is skipped");
         assert!(why.contains("every pair failed"), "{why}");
-        assert!(why.contains("\"anchor_pairs\":3"), "{why}");
+        assert!(!why.contains("\"pose_updates\":0"), "{why}");
         assert!(same(&before, &snapshot(&trainer)));
         assert_eq!((trainer.step(), trainer.skipped()), (1, 1));
+    }
 
-        // A healthy clip trains, and its record counts what was left out (here nothing
-        // stops a pair, so no pair is unmatched).
-        let record = trainer.train_step(&fixed_clip(&config)).unwrap();
+    #[test]
+    fn a_step_without_anchors_trains_the_cycle_loss_and_says_so() {
+        let _generator = lock_generator();
+        let config = tiny_config();
+        let mut clip = fixed_clip(&config);
+        // Only view 0 keeps valid coarse cells: no anchor is seen with depth in two views.
+        for grid in &mut clip.quarter[1..] {
+            grid.valid.iter_mut().for_each(|v| *v = false);
+        }
+        let mut trainer = Trainer::new(&config, Device::Cpu).unwrap();
+        let before = snapshot(&trainer);
+        let record = trainer.train_step(&clip).unwrap();
         assert!(record.skipped.is_none(), "{:?}", record.skipped);
-        assert_eq!(record.left_out.pairs_unmatched, 0, "{:?}", record.left_out);
-        assert_eq!(record.left_out.anchor_sync, 0, "{:?}", record.left_out);
+        assert_eq!(record.anchors, 0);
+        assert_eq!(record.left_out.no_anchors, 1, "{:?}", record.left_out);
+        assert_eq!(record.left_out.anchor_pairs, 3, "{:?}", record.left_out);
+        assert!(
+            !same(&before, &snapshot(&trainer)),
+            "the cycle loss did not train"
+        );
         let line = serde_json::to_string(&record).unwrap();
         assert!(line.contains("\"left_out\":{"), "{line}");
+
+        // A healthy clip has anchors and leaves no pair unmatched.
+        let record = trainer.train_step(&fixed_clip(&config)).unwrap();
+        assert!(record.skipped.is_none(), "{:?}", record.skipped);
+        assert_eq!(record.left_out.no_anchors, 0, "{:?}", record.left_out);
+        assert_eq!(record.left_out.pairs_unmatched, 0, "{:?}", record.left_out);
     }
 
     #[test]
