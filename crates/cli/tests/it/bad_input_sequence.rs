@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 
 use crate::fixture::{
     Case, NAN_TENSOR, SIDE, SIZE, arg, args, copy_default_model, copy_sequence, frame_file,
-    nan_checkpoint, not_an_image, run_cases, set, shrink_sequence, truncate, unwritable,
-    write_depth, write_depth_8bit, write_k,
+    intrinsics_cases, nan_checkpoint, not_an_image, run_cases, set, shrink_sequence, truncate,
+    unwritable, write_depth, write_depth_8bit,
 };
 
 const MODULE: &str = "bad_input_sequence";
@@ -57,12 +57,13 @@ fn middle(sequence: &Path, kind: &str) -> PathBuf {
     sequence.join(frame_file(MIDDLE, kind))
 }
 
-fn k_file(sequence: &Path) -> PathBuf {
-    sequence.join("camera-intrinsics.txt")
+/// [`broken`] as the shared cases take it.
+fn broken_sequence(dir: &Path, break_it: &dyn Fn(&Path)) -> Vec<String> {
+    broken(dir, break_it)
 }
 
 fn cases() -> Vec<Case> {
-    vec![
+    let mut cases = vec![
         Case::new("dataset_missing", &["no-such-dataset"], |d| {
             base(d, &d.join("no-such-dataset"))
         }),
@@ -114,26 +115,6 @@ fn cases() -> Vec<Case> {
                     write_depth(&middle(s, "depth.png"), &vec![0.0; n], SIDE, SIDE);
                 })
             },
-        ),
-        Case::new(
-            "intrinsics_nan",
-            &["camera-intrinsics.txt", "non-finite"],
-            |d| broken(d, |s| write_k(&k_file(s), "nan", "48")),
-        ),
-        Case::new(
-            "intrinsics_zero_focal",
-            &["camera-intrinsics.txt", "fx=0"],
-            |d| broken(d, |s| write_k(&k_file(s), "0", "48")),
-        ),
-        Case::new(
-            "intrinsics_negative_focal",
-            &["camera-intrinsics.txt", "fx=-80"],
-            |d| broken(d, |s| write_k(&k_file(s), "-80", "48")),
-        ),
-        Case::new(
-            "principal_point_outside",
-            &["camera-intrinsics.txt", "cx=-20", "96x96"],
-            |d| broken(d, |s| write_k(&k_file(s), "80", "-20")),
         ),
         Case::new(
             "images_too_small_for_the_network",
@@ -190,7 +171,9 @@ fn cases() -> Vec<Case> {
             &["afile/report.json", "not a directory"],
             |d| with(d, "--out", unwritable(d, "report.json")),
         ),
-    ]
+    ];
+    cases.extend(intrinsics_cases(broken_sequence, "-20"));
+    cases
 }
 
 #[test]

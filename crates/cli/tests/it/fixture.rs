@@ -429,3 +429,40 @@ pub fn unwritable(dir: &Path, name: &str) -> String {
     std::fs::write(&file, "a file, not a directory\n").unwrap();
     arg(&file.join(name))
 }
+
+/// Breaks a copy of the rendered sequence in a case's directory and returns the command's
+/// arguments (each dataset module's `broken`).
+pub type BreakSequence = fn(&Path, &dyn Fn(&Path)) -> Vec<String>;
+
+/// The sequence's intrinsics file.
+pub fn k_file(sequence: &Path) -> PathBuf {
+    sequence.join("camera-intrinsics.txt")
+}
+
+/// The intrinsics cases every dataset entry point shares: NaN, zero and negative focal
+/// lengths, and a principal point `cx = outside_cx` outside the 96x96 images.
+pub fn intrinsics_cases(broken: BreakSequence, outside_cx: &'static str) -> Vec<Case> {
+    let pp = format!("cx={outside_cx}");
+    vec![
+        Case::new(
+            "intrinsics_nan",
+            &["camera-intrinsics.txt", "non-finite"],
+            move |d| broken(d, &|s| write_k(&k_file(s), "nan", "48")),
+        ),
+        Case::new(
+            "intrinsics_zero_focal",
+            &["camera-intrinsics.txt", "fx=0"],
+            move |d| broken(d, &|s| write_k(&k_file(s), "0", "48")),
+        ),
+        Case::new(
+            "intrinsics_negative_focal",
+            &["camera-intrinsics.txt", "fx=-80"],
+            move |d| broken(d, &|s| write_k(&k_file(s), "-80", "48")),
+        ),
+        Case::new(
+            "principal_point_outside",
+            &["camera-intrinsics.txt", &pp, "96x96"],
+            move |d| broken(d, &|s| write_k(&k_file(s), "80", outside_cx)),
+        ),
+    ]
+}
