@@ -241,6 +241,7 @@ fn speed(args: &SpeedArgs) -> Result<()> {
         fine: stage(|t| t.fine),
         inner: stage(|t| t.inner),
         pose: stage(|t| t.pose),
+        refine: stage(|t| t.refine),
     };
     let ours = mean(&totals);
     let (peer_seconds, peer_pre) = match &args.peer {

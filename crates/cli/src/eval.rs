@@ -9,7 +9,14 @@
 //!                [--pipeline test-time|training] [--gap 20] [--sliding | --pairs FILE]
 //!                [--size N] [--max-depth M]
 //!                [--name NAME] [--peers DIR...] [--out DIR] [--device auto|cpu|cuda[:N]]
+//!                [--refine] [--poses-from network|identity|PEER_PAIRS_JSON]
+//!                [--peer-method sift_ransac]
 //! ```
+//!
+//! `--refine` (beyond the paper) refines each pose on both depth maps
+//! ([`anchorreg::refine`]); `--poses-from` scores (and with `--refine` seeds the
+//! refinement by) the identity or a classical peer's poses instead of the network's, which
+//! shows how much of a refined result the seed carries.
 //!
 //! `--pipeline test-time` (the default) is the paper's test-time path ([`Registrar`]);
 //! `--pipeline training` runs the training-time forward pass of the checkpoint's method
@@ -105,6 +112,59 @@ pub struct Args {
     /// Output directory for `pairs.json`, `summary.json` and `summary.md`.
     #[arg(long, default_value = "out/eval")]
     out: PathBuf,
+    /// Beyond the paper: refine every pose on both depth maps (point-to-plane ICP, coarse
+    /// to fine), kept where it raises the clouds' overlap; the row name gets `+ refine`.
+    #[arg(long)]
+    refine: bool,
+    /// Where the evaluated poses come from: `network` (the model), `identity`, or a
+    /// peer's `pairs.json` (its `--peer-method` records), to score or `--refine` them.
+    #[arg(long, default_value = "network", value_name = "network|identity|FILE")]
+    poses_from: String,
+    /// The method of `--poses-from FILE` whose poses are read.
+    #[arg(long, default_value = "sift_ransac")]
+    peer_method: String,
+}
+
+/// A peer's poses by pair of frame positions, from its `pairs.json`
+/// (`records.<method>[].{i, j, t_ij}`, `t_ij` row-major 4x4).
+fn read_peer_poses(
+    path: &std::path::Path,
+    method: &str,
+) -> Result<std::collections::HashMap<(usize, usize), anchorreg_geometry::Se3>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the peer poses {}", path.display()))?;
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not JSON", path.display()))?;
+    let Some(records) = value["records"][method].as_array() else {
+        bail!(
+            "{} holds no records of method `{method}` (records.{method})",
+            path.display()
+        );
+    };
+    let mut poses = std::collections::HashMap::new();
+    for (k, record) in records.iter().enumerate() {
+        let index = |key: &str| {
+            record[key]
+                .as_u64()
+                .map(|v| v as usize)
+                .with_context(|| format!("{}: record {k} lacks `{key}`", path.display()))
+        };
+        let rows: Vec<f64> = record["t_ij"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .flat_map(|row| row.as_array().into_iter().flatten())
+            .filter_map(serde_json::Value::as_f64)
+            .collect();
+        if rows.len() != 16 {
+            bail!("{}: record {k}'s t_ij is not a 4x4 matrix", path.display());
+        }
+        let m = nalgebra::Matrix4::from_row_slice(&rows);
+        let pose = anchorreg_geometry::Se3::from_matrix4(&m)
+            .with_context(|| format!("{}: record {k}'s t_ij", path.display()))?;
+        poses.insert((index("i")?, index("j")?), pose);
+    }
+    Ok(poses)
 }
 
 fn open(args: &Args) -> Result<Vec<Sequence>> {
@@ -206,11 +266,23 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     let (net, trained, default_name) = model(&args)?;
-    let name = args.name.clone().unwrap_or(default_name);
+    let given = match args.poses_from.as_str() {
+        "network" | "identity" => None,
+        file => Some(read_peer_poses(std::path::Path::new(file), &args.peer_method)?),
+    };
+    let default_name = match (args.poses_from.as_str(), &given) {
+        ("identity", _) => "identity".to_string(),
+        (_, Some(_)) => args.peer_method.clone(),
+        _ => default_name,
+    };
+    let name = args.name.clone().unwrap_or(match args.refine {
+        true => format!("{default_name} + refine"),
+        false => default_name,
+    });
     let registrar;
     let training_config;
     let max_depth;
-    let method = match args.pipeline {
+    let network_method = match args.pipeline {
         Pipeline::TestTime => {
             max_depth = args.max_depth;
             let config = RegistrarConfig {
@@ -234,6 +306,21 @@ pub fn run(args: Args) -> Result<()> {
                 config: &training_config.1,
             }
         }
+    };
+    let source_method = match (args.poses_from.as_str(), &given) {
+        ("identity", _) => Method::Identity,
+        (_, Some(poses)) => Method::Given(poses),
+        _ => network_method,
+    };
+    let method = match args.refine {
+        true => Method::Refined {
+            seed: &source_method,
+            settings: anchorreg::refine::DenseRefinement {
+                max_depth,
+                ..Default::default()
+            },
+        },
+        false => source_method,
     };
     let bar = ProgressBar::new(pairs.len() as u64);
     bar.set_style(ProgressStyle::with_template(

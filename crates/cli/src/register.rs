@@ -154,6 +154,11 @@ pub struct RegisterArgs {
     /// Depth beyond this range (metres) is ignored.
     #[arg(long, default_value_t = RegistrarConfig::default().max_depth)]
     max_depth: f32,
+    /// Beyond the paper: refine the pose on both depth maps (point-to-plane ICP, coarse to
+    /// fine), kept only where it raises the clouds' overlap; the report's `refinement`
+    /// says whether it was applied.
+    #[arg(long)]
+    refine: bool,
 
     /// Write the JSON here (atomically) instead of printing it.
     #[arg(long, value_name = "FILE", help_heading = "Outputs")]
@@ -305,6 +310,10 @@ fn load_model(args: &RegisterArgs) -> Result<(Registrar, String, f64)> {
     let config = RegistrarConfig {
         image_size: args.size,
         max_depth: args.max_depth,
+        refine: args.refine.then(|| anchorreg::refine::DenseRefinement {
+            max_depth: args.max_depth,
+            ..Default::default()
+        }),
         ..RegistrarConfig::default()
     };
     let (registrar, name) = match &args.checkpoint {
@@ -406,6 +415,7 @@ fn open_dataset(args: &RegisterArgs) -> Result<Sequence> {
         }),
         intrinsics: args.intrinsics.clone(),
         depth_units_per_metre: args.depth_scale,
+        ..OpenOptions::default()
     };
     open_sequence_with(dir, &options).with_context(|| {
         format!(

@@ -61,7 +61,7 @@ fn bench(config: &TrainConfig, steps: usize, device: tch::Device) -> Result<()> 
     let mut skipped = 0;
     for k in 0..steps {
         let clock = Instant::now();
-        let (_, clip) = source.clip(k)?;
+        let (_, _, clip) = source.clip(k)?;
         let prepared =
             PreparedClip::new(&clip, config.data.image_size, config.data.max_depth, device)?;
         let data = clock.elapsed().as_secs_f64();

@@ -13,11 +13,13 @@
 //! Modules: [`so3`] and [`se3`] (Lie groups, Jacobians, VJPs), [`rot6d`] (6D rotations),
 //! [`quaternion`] (quaternions, TUM lines), [`kabsch`] (weighted Kabsch and its VJP),
 //! [`camera`] (pinhole camera), [`sampson`] (the geometric cost and its VJP), [`lm`]
-//! (anchor refinement), [`sync`] (transformation synchronization), [`metrics`]
+//! (anchor refinement), [`sync`] (transformation synchronization), [`icp`] (dense
+//! point-to-plane refinement on depth maps), [`metrics`]
 //! (registration metrics), [`numdiff`] (finite-difference checks).
 
 pub mod camera;
 pub mod error;
+pub mod icp;
 pub mod kabsch;
 pub mod lm;
 pub mod metrics;

@@ -315,9 +315,22 @@ impl FeatureNetwork {
     /// configuration differs from this network's (naming the first differing field) or when
     /// any tensor is missing, extra or of another shape (naming it).
     pub fn load_weights(&mut self, path: impl AsRef<Path>) -> Result<()> {
-        let path = path.as_ref();
+        self.load_weights_matching(path.as_ref(), false)
+    }
+
+    /// As [`Self::load_weights`], but the checkpoint may have been trained with another
+    /// attention kernel (`attention.mode`): the kernel holds no parameters, so a network
+    /// trained with one starts training with the other (a warm start).
+    pub fn load_weights_any_kernel(&mut self, path: impl AsRef<Path>) -> Result<()> {
+        self.load_weights_matching(path.as_ref(), true)
+    }
+
+    fn load_weights_matching(&mut self, path: &Path, any_kernel: bool) -> Result<()> {
         check_extension(path)?;
-        let meta = read_metadata(path)?;
+        let mut meta = read_metadata(path)?;
+        if any_kernel {
+            meta.config.attention.mode = self.config.attention.mode;
+        }
         if meta.config != self.config {
             let to_value = |c: &NetworkConfig| serde_json::to_value(c).unwrap_or_default();
             let (field, expected, found) =

@@ -14,6 +14,7 @@
 //!   clip as tensors and point grids, the anchors, the inner iteration);
 //! - [`bridge`] and [`kernels`]: the hand-written kernels of the geometry and matching
 //!   crates as operations of libtorch's autograd graph;
+//! - [`refine`]: the optional dense refinement on both depth maps (beyond the paper);
 //! - [`export`]: the JSON report, the aligned-cloud PLY, the matches PNG and the TUM
 //!   trajectory.
 //!
@@ -39,6 +40,7 @@ pub mod error;
 pub mod export;
 pub mod kernels;
 pub mod pipeline;
+pub mod refine;
 pub mod registrar;
 
 pub use error::RegisterError;

@@ -23,6 +23,7 @@
 //! # }
 //! ```
 
+pub mod augment;
 pub mod error;
 pub mod frame;
 pub mod loaders;

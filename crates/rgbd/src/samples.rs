@@ -25,7 +25,12 @@ pub const TUM_FR1_XYZ_10: &str = "tum-fr1-xyz-10";
 pub const TUM_FR1_RPY: &str = "tum-fr1-rpy";
 
 /// The optional data sets [`optional_shared_dir`] may look for.
-const OPTIONAL_SHARED: &[&str] = &[TUM_FR1_RPY];
+pub const OPTIONAL_SHARED: &[&str] = &[TUM_FR1_RPY];
+
+/// Whether `name` is one of the optional data sets ([`OPTIONAL_SHARED`]).
+pub fn is_optional_shared(name: &str) -> bool {
+    OPTIONAL_SHARED.contains(&name)
+}
 
 /// The workspace root (two levels above this crate's manifest).
 fn workspace_root() -> PathBuf {

@@ -71,6 +71,77 @@ pub struct DataConfig {
     pub image_size: u32,
     /// Depth beyond this range (metres) is treated as invalid.
     pub max_depth: f32,
+    /// Training sources mixed by weight (see [`SourceConfig`]). Empty: one source, the
+    /// `dataset` directory or else the synthetic scenes, `frame_gap` apart.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sources: Vec<SourceConfig>,
+    /// Augmentation of every training frame (none when absent; validation frames are
+    /// never augmented).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub augmentation: Option<anchorreg_rgbd::augment::Augmentation>,
+    /// Where validation clips come from: a real sequence with ground truth (read for the
+    /// validation metrics only). Absent: held-out synthetic scenes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation: Option<SourceConfig>,
+}
+
+/// One source of training (or validation) clips.
+///
+/// A source names a dataset directory (`path`), or an optional data set kept beside the
+/// checkout by name (`optional`, resolved by `anchorreg_rgbd::samples`), or neither: the
+/// synthetic scenes of `data.synthetic_*`. Training opens a dataset without its poses,
+/// so no ground truth is ever read; its frame gap is fixed here from the source's frame
+/// rate and typical motion, never from the ground truth.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceConfig {
+    /// A name for messages.
+    pub name: String,
+    /// A dataset directory (any layout the loaders detect).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<String>,
+    /// An optional data set beside the checkout, by name (e.g. `tum-fr1-rpy`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub optional: Option<String>,
+    /// Frame positions `[start, end)` of each of the source's sequences used (all when
+    /// absent): the split between training and validation frames of one video.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames: Option<[usize; 2]>,
+    /// Frames between consecutive views of a clip.
+    pub frame_gap: usize,
+    /// Share of the training steps, relative to the other sources' weights.
+    pub weight: f64,
+}
+
+impl SourceConfig {
+    /// Checks the source's own fields; `field` is its place in the file for messages.
+    fn validate(&self, field: &str) -> Result<(), TrainerError> {
+        let bad = |reason: String| Err(TrainerError::Config { reason });
+        if self.path.is_some() && self.optional.is_some() {
+            return bad(format!(
+                "{field} ({}) names both a path and an optional data set; choose one",
+                self.name
+            ));
+        }
+        if self.frame_gap == 0 {
+            return bad(format!("{field}.frame_gap ({}) must be positive", self.name));
+        }
+        if !(self.weight.is_finite() && self.weight > 0.0) {
+            return bad(format!(
+                "{field}.weight ({}) must be positive, got {}",
+                self.name, self.weight
+            ));
+        }
+        if let Some([start, end]) = self.frames
+            && start >= end
+        {
+            return bad(format!(
+                "{field}.frames ({}) [{start}, {end}) is empty",
+                self.name
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The matching and pose-refinement iterations.
@@ -171,6 +242,11 @@ pub struct OptimConfig {
     pub checkpoint_every: usize,
     /// Seed of every random choice of the run.
     pub seed: u64,
+    /// Network weights (`network.safetensors` of a checkpoint or model directory, or the
+    /// directory) a fresh run starts from instead of the seeded initialization; the
+    /// optimizer starts fresh. Absent: the seeded initialization.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_weights: Option<String>,
 }
 
 /// A whole training run.
@@ -205,6 +281,9 @@ impl TrainConfig {
                 frame_gap: 20,
                 image_size: 256,
                 max_depth: 6.0,
+                sources: Vec::new(),
+                augmentation: None,
+                validation: None,
             },
             pipeline: PipelineConfig {
                 outer_iterations: 3,
@@ -231,6 +310,7 @@ impl TrainConfig {
                 validate_every: 1000,
                 checkpoint_every: 1000,
                 seed: 0,
+                initial_weights: None,
             },
         }
     }
@@ -289,6 +369,19 @@ impl TrainConfig {
         }
         if self.data.frame_gap == 0 {
             return bad("data.frame_gap must be positive".into());
+        }
+        for (k, source) in self.data.sources.iter().enumerate() {
+            source.validate(&format!("data.sources[{k}]"))?;
+        }
+        if let Some(source) = &self.data.validation {
+            source.validate("data.validation")?;
+        }
+        if let Some(augmentation) = &self.data.augmentation {
+            augmentation
+                .validate()
+                .map_err(|e| TrainerError::Config {
+                    reason: format!("data.augmentation: {e}"),
+                })?;
         }
         if self.data.image_size < 32 || !self.data.image_size.is_multiple_of(16) {
             return bad(format!(

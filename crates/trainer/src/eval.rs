@@ -57,6 +57,9 @@ pub struct PairRecord {
     /// Why the method produced no pose (it then counts as the identity), if it failed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failed: Option<String>,
+    /// Whether the dense refinement replaced the pose (`None` where none was asked for).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refined: Option<bool>,
 }
 
 /// A pose error, serializable.
@@ -91,6 +94,9 @@ pub struct EvalSummary {
     /// Those pairs, `i-j` (with the sequence where there are several) and the reason.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub failed_pairs: Vec<String>,
+    /// Pairs whose pose the dense refinement replaced (`None` where none was asked for).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refined_pairs: Option<usize>,
 }
 
 /// Points of a frame (every valid pixel, subsampled by `stride`) in its camera.
@@ -125,6 +131,17 @@ pub enum Method<'a> {
     },
     /// The identity pose (a reference row).
     Identity,
+    /// Poses another program estimated, by pair of frame positions `(i, j)` (a peer's
+    /// `pairs.json`), to score them here or to seed [`Method::Refined`].
+    Given(&'a std::collections::HashMap<(usize, usize), Se3>),
+    /// Another method's pose refined on both depth maps ([`anchorreg::refine`]; beyond
+    /// the paper), kept where it raises the clouds' overlap.
+    Refined {
+        /// The method whose pose seeds the refinement.
+        seed: &'a Method<'a>,
+        /// The refinement's settings.
+        settings: anchorreg::refine::DenseRefinement,
+    },
 }
 
 /// What a method estimated for one pair, before scoring.
@@ -132,6 +149,7 @@ struct Estimate {
     pose: Se3,
     registration: Option<Registration>,
     failed: Option<String>,
+    refined: Option<bool>,
 }
 
 /// Runs the training-time path of `config` on a clip in evaluation mode; the relative
@@ -166,9 +184,30 @@ fn estimate(
     method: &Method<'_>,
     source: &RgbdFrame,
     target: &RgbdFrame,
+    pair: (usize, usize),
 ) -> Result<Estimate, TrainerError> {
     let outcome = match method {
         Method::Identity => Ok((Se3::identity(), None)),
+        Method::Given(poses) => {
+            let pose = poses.get(&pair).ok_or_else(|| TrainerError::Data {
+                reason: format!(
+                    "the given poses have none for pair {pair:?} ({} and {})",
+                    source.name, target.name
+                ),
+            })?;
+            Ok((*pose, None))
+        }
+        Method::Refined { seed, settings } => {
+            let mut seeded = estimate(seed, source, target, pair)?;
+            seeded.refined = Some(false);
+            if seeded.failed.is_none() {
+                let (pose, report) =
+                    anchorreg::refine::refine_pose(source, target, &seeded.pose, settings);
+                seeded.pose = pose;
+                seeded.refined = Some(report.applied);
+            }
+            return Ok(seeded);
+        }
         Method::Registrar(registrar) => registrar
             .register(source, target)
             .map(|r| (r.t_ij, Some(r)))
@@ -196,16 +235,22 @@ fn estimate(
                 .as_ref()
                 .filter(|r| r.status.is_failed())
                 .map(|r| format!("registration failed: {}", r.status.reason().unwrap_or("")));
+            let refined = registration
+                .as_ref()
+                .and_then(|r| r.refinement.as_ref())
+                .map(|report| report.applied);
             Ok(Estimate {
                 pose,
                 registration,
                 failed,
+                refined,
             })
         }
         Err(e) if e.is_method_failure() => Ok(Estimate {
             pose: Se3::identity(),
             registration: None,
             failed: Some(e.to_string()),
+            refined: None,
         }),
         Err(e) => Err(e),
     }
@@ -223,7 +268,7 @@ pub fn evaluate_pair(
 ) -> Result<PairRecord, TrainerError> {
     let truth = ground_truth(source, target, i, j)?;
     let clock = Instant::now();
-    let estimate = estimate(method, source, target)?;
+    let estimate = estimate(method, source, target, (i, j))?;
     let seconds = clock.elapsed().as_secs_f64();
     score(estimate, &truth, source, target, i, j, seconds)
 }
@@ -282,17 +327,20 @@ pub fn evaluate_clip(
                         pose: *t,
                         registration: None,
                         failed: None,
+                        refined: None,
                     },
                     None => Estimate {
                         pose: Se3::identity(),
                         registration: None,
                         failed: Some(format!("no estimate for views ({a}, {b})")),
+                        refined: None,
                     },
                 },
                 Err(why) => Estimate {
                     pose: Se3::identity(),
                     registration: None,
                     failed: Some(why.clone()),
+                    refined: None,
                 },
             };
             score(
@@ -315,6 +363,7 @@ fn score(
         pose: estimate,
         registration,
         failed,
+        refined,
     } = estimate;
     let error: PoseError =
         pose_error(&estimate, truth).map_err(TrainerError::geometry("metrics"))?;
@@ -359,6 +408,7 @@ fn score(
         confidence: registration.as_ref().map_or(0.0, |r| r.confidence),
         seconds,
         failed,
+        refined,
     })
 }
 
@@ -410,6 +460,10 @@ pub fn summarize_records(
         seconds_per_pair: records.iter().map(|r| r.seconds).sum::<f64>()
             / records.len().max(1) as f64,
         failures: records.iter().filter(|r| r.failed.is_some()).count(),
+        refined_pairs: records
+            .iter()
+            .any(|r| r.refined.is_some())
+            .then(|| records.iter().filter(|r| r.refined == Some(true)).count()),
         failed_pairs: records
             .iter()
             .filter_map(|r| {
@@ -635,6 +689,7 @@ mod tests {
             confidence: 0.5,
             seconds: 0.25,
             failed: failed.then(|| "kernel".into()),
+            refined: None,
         }
     }
 

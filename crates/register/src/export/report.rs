@@ -146,6 +146,10 @@ pub struct PairReport {
     /// The correspondences themselves, where asked for.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub matches: Option<Vec<CorrespondenceJson>>,
+    /// What the optional dense refinement did (whether it replaced the pose, the overlap
+    /// before and after), where it was asked for.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refinement: Option<crate::refine::RefinementReport>,
 }
 
 /// One correspondence in a report.
@@ -193,6 +197,7 @@ impl PairReport {
             times_s: ReportTimes::from_registration(&registration.times),
             ground_truth: None,
             matches: None,
+            refinement: registration.refinement.clone(),
         }
     }
 }

@@ -22,7 +22,10 @@
 //! 6. optionally, beyond the paper (`RegistrarConfig::inner_iterations > 0`): the
 //!    training-time inner iterations from that pose, with the strongest coarse matches as
 //!    the anchors (window Sinkhorn with the spatial-coherence and geometric costs, weighted
-//!    Kabsch, GRU update; [`crate::pipeline::inner`]).
+//!    Kabsch, GRU update; [`crate::pipeline::inner`]);
+//! 7. optionally, beyond the paper (`RegistrarConfig::refine`): dense point-to-plane ICP
+//!    on both depth maps from that pose, kept where it raises the clouds' overlap
+//!    ([`crate::refine`]).
 //!
 //! The pose confidence is the inlier mass of the final Kabsch, `sum_k c_k [e_k < tau] /
 //! sum_k c_k` with residuals `e_k = |T x_k - y_k|` and `tau = inlier_threshold_m`, times
@@ -52,6 +55,7 @@ use serde::{Deserialize, Serialize};
 use crate::RegisterError;
 use crate::pipeline::clip::PreparedClip;
 use crate::pipeline::inner::PoseUpdateForm;
+use crate::refine::{DenseRefinement, RefinementReport, refine_pose};
 use coarse::{CoarseScratch, coarse_matches};
 use pose::PoseEstimate;
 
@@ -98,6 +102,11 @@ pub struct RegistrarConfig {
     /// [`PoseUpdateForm`]).
     #[serde(default = "default_pose_update")]
     pub pose_update: PoseUpdateForm,
+    /// Beyond the paper: dense point-to-plane refinement of the final pose on both depth
+    /// maps, kept only where it raises their overlap ([`crate::refine`]). `None` (the
+    /// default) is the paper's path.
+    #[serde(default)]
+    pub refine: Option<DenseRefinement>,
 }
 
 /// The default model's pose-update form.
@@ -127,6 +136,7 @@ impl Default for RegistrarConfig {
             // nothing (docs/results.md, "Robust re-weighting of the Kabsch").
             robust_iterations: 3,
             pose_update: default_pose_update(),
+            refine: None,
         }
     }
 }
@@ -161,6 +171,8 @@ pub struct RegistrationTimes {
     pub inner: f64,
     /// Weighted Kabsch and confidence.
     pub pose: f64,
+    /// The optional dense refinement (`RegistrarConfig::refine`).
+    pub refine: f64,
 }
 
 /// How a registration reached its pose.
@@ -214,6 +226,9 @@ pub struct Registration {
     pub inlier_fraction: f64,
     /// Time per stage.
     pub times: RegistrationTimes,
+    /// What the optional dense refinement did (`None` when it was not asked for or the
+    /// registration failed).
+    pub refinement: Option<RefinementReport>,
 }
 
 /// Registers RGB-D frames with a trained network: the library's entry point.
@@ -438,6 +453,15 @@ impl Registrar {
             }
             times.inner = clock.elapsed().as_secs_f64();
         }
+        let refinement = match (&cfg.refine, status.is_failed()) {
+            (Some(settings), false) => {
+                let (refined, report) = refine_pose(source, target, &pose, settings);
+                pose = refined;
+                times.refine = report.seconds;
+                Some(report)
+            }
+            _ => None,
+        };
         Ok(Registration {
             status,
             t_ij: pose,
@@ -445,6 +469,7 @@ impl Registrar {
             confidence,
             inlier_fraction,
             times,
+            refinement,
         })
     }
 }

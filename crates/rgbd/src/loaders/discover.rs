@@ -94,6 +94,9 @@ pub struct OpenOptions {
     /// Raw depth units per metre (TUM only; the other layouts fix millimetres). `None`
     /// keeps TUM's 5000.
     pub depth_units_per_metre: Option<f32>,
+    /// Leave poses unread: no pose file or `groundtruth.txt` is opened, and every frame is
+    /// kept without a pose (training on unlabeled video never sees the ground truth).
+    pub without_poses: bool,
 }
 
 /// A directory that must exist, as an I/O error naming it.
@@ -163,9 +166,10 @@ pub fn open_sequence_with(dir: &Path, options: &OpenOptions) -> Result<Sequence,
             });
         }
     }
+    let read_poses = !options.without_poses;
     match layout {
-        Layout::Threedmatch => threedmatch::open(dir),
-        Layout::Scannet => scannet::open(dir),
+        Layout::Threedmatch => threedmatch::open_with(dir, read_poses),
+        Layout::Scannet => scannet::open_with(dir, read_poses),
         Layout::Tum => open_tum(dir, options),
     }
 }
@@ -188,6 +192,7 @@ fn open_tum(dir: &Path, options: &OpenOptions) -> Result<Sequence, RgbdError> {
             .unwrap_or(tum::TumIntrinsics::Freiburg1),
     };
     let mut tum_options = tum::TumOptions::new(intrinsics);
+    tum_options.read_ground_truth = !options.without_poses;
     if let Some(units) = options.depth_units_per_metre {
         if !(units.is_finite() && units > 0.0) {
             return Err(RgbdError::InvalidArgument {
@@ -230,9 +235,20 @@ fn has_seq_dirs(dir: &Path) -> bool {
 /// # Ok::<(), anchorreg_rgbd::RgbdError>(())
 /// ```
 pub fn open_dataset(dir: &Path) -> Result<Vec<Sequence>, RgbdError> {
+    open_dataset_with(dir, false)
+}
+
+/// As [`open_dataset`]; with `without_poses` no pose file or ground truth is read
+/// ([`OpenOptions::without_poses`]).
+pub fn open_dataset_with(dir: &Path, without_poses: bool) -> Result<Vec<Sequence>, RgbdError> {
     require_dir(dir)?;
+    let options = |layout| OpenOptions {
+        layout: Some(layout),
+        without_poses,
+        ..OpenOptions::default()
+    };
     if let Some(layout) = Layout::detect(dir) {
-        return Ok(vec![open_sequence(dir, Some(layout))?]);
+        return Ok(vec![open_sequence_with(dir, &options(layout))?]);
     }
     let mut subdirs: Vec<PathBuf> = list_dir(dir)?
         .into_iter()
@@ -243,9 +259,9 @@ pub fn open_dataset(dir: &Path) -> Result<Vec<Sequence>, RgbdError> {
     let mut out = Vec::new();
     for sub in subdirs {
         if let Some(layout) = Layout::detect(&sub) {
-            out.push(open_sequence(&sub, Some(layout))?);
+            out.push(open_sequence_with(&sub, &options(layout))?);
         } else if has_seq_dirs(&sub) {
-            out.extend(threedmatch::open_scene(&sub)?);
+            out.extend(threedmatch::open_scene_with(&sub, !without_poses)?);
         }
     }
     if out.is_empty() {
@@ -321,6 +337,7 @@ mod tests {
             layout: Some(Layout::Tum),
             intrinsics: Some(json.clone()),
             depth_units_per_metre: Some(1000.0),
+            ..OpenOptions::default()
         };
         let seq = open_sequence_with(&tum, &options).unwrap();
         assert_eq!((seq.camera().fx, seq.camera().cx), (525.0, 319.5));

@@ -160,6 +160,26 @@ impl Sequence {
             .or_else(|| self.entries.iter().position(|e| e.frame_id == frame_id))
     }
 
+    /// The frames at positions `start..end` only, as their own sequence (a training or
+    /// validation split of one video); a range outside the sequence or an empty one is
+    /// [`RgbdError::InvalidArgument`] naming the sequence.
+    pub fn restrict(&self, start: usize, end: usize) -> Result<Sequence, RgbdError> {
+        if start >= end || end > self.entries.len() {
+            return Err(RgbdError::InvalidArgument {
+                reason: format!(
+                    "frames {start}..{end} are not a non-empty range of {} ({} frames)",
+                    self.name,
+                    self.entries.len()
+                ),
+            });
+        }
+        Ok(Sequence {
+            name: format!("{}[{start}..{end}]", self.name),
+            entries: self.entries[start..end].to_vec(),
+            ..self.clone()
+        })
+    }
+
     /// The camera-to-world poses of all frames (no image is read).
     pub fn poses(&self) -> Vec<Option<Se3>> {
         self.entries.iter().map(|e| e.pose).collect()

@@ -43,6 +43,12 @@ fn color_frame_number(name: &str) -> Option<u64> {
 /// Opens one exported ScanNet scene directory. Pose files and both intrinsics are read
 /// now, images when loaded.
 pub fn open(dir: &Path) -> Result<Sequence, RgbdError> {
+    open_with(dir, true)
+}
+
+/// As [`open`]; with `read_poses` false no pose file is opened (training on unlabeled
+/// video), every frame is kept and has no pose.
+pub fn open_with(dir: &Path, read_poses: bool) -> Result<Sequence, RgbdError> {
     let color_dir = dir.join("color");
     let intrinsic_dir = dir.join("intrinsic");
     let color_k_path = intrinsic_dir.join("intrinsic_color.txt");
@@ -84,16 +90,21 @@ pub fn open(dir: &Path) -> Result<Sequence, RgbdError> {
     let scene = dir_name(dir);
     let mut entries = Vec::with_capacity(frames.len());
     for (number, color_name) in frames {
-        let pose_path = dir.join("pose").join(format!("{number}.txt"));
-        let Some(pose) = parse_pose(&read_text(&pose_path)?, &pose_path)? else {
-            continue;
+        let pose = if read_poses {
+            let pose_path = dir.join("pose").join(format!("{number}.txt"));
+            let Some(pose) = parse_pose(&read_text(&pose_path)?, &pose_path)? else {
+                continue;
+            };
+            Some(pose)
+        } else {
+            None
         };
         entries.push(FrameEntry {
             frame_id: number,
             name: format!("{scene}/{number}"),
             color_path: color_dir.join(&color_name),
             depth_path: dir.join("depth").join(format!("{number}.png")),
-            pose: Some(pose),
+            pose,
             timestamp: number as f64,
         });
     }

@@ -70,6 +70,12 @@ fn find_intrinsics(dir: &Path) -> Result<PathBuf, RgbdError> {
 /// Opens one sequence directory (`seq-01`, or a flat directory such as the SUN3D sample)
 /// holding `frame-XXXXXX.*` files. Pose files are read now; images when loaded.
 pub fn open(dir: &Path) -> Result<Sequence, RgbdError> {
+    open_with(dir, true)
+}
+
+/// As [`open`]; with `read_poses` false no pose file is opened (training on unlabeled
+/// video), every frame is kept and has no pose.
+pub fn open_with(dir: &Path, read_poses: bool) -> Result<Sequence, RgbdError> {
     let intrinsics_path = find_intrinsics(dir)?;
     let intrinsics = parse_intrinsics3(&read_text(&intrinsics_path)?, &intrinsics_path)?;
 
@@ -115,16 +121,21 @@ pub fn open(dir: &Path) -> Result<Sequence, RgbdError> {
         if !names.contains(&depth_name) {
             return Err(missing_file(dir.join(depth_name)));
         }
-        let pose_path = dir.join(format!("{stem}.pose.txt"));
-        let Some(pose) = parse_pose(&read_text(&pose_path)?, &pose_path)? else {
-            continue;
+        let pose = if read_poses {
+            let pose_path = dir.join(format!("{stem}.pose.txt"));
+            let Some(pose) = parse_pose(&read_text(&pose_path)?, &pose_path)? else {
+                continue;
+            };
+            Some(pose)
+        } else {
+            None
         };
         entries.push(FrameEntry {
             frame_id: number,
             name: stem.clone(),
             color_path: dir.join(&color_name),
             depth_path: dir.join(depth_name),
-            pose: Some(pose),
+            pose,
             timestamp: number as f64,
         });
     }
@@ -148,18 +159,23 @@ pub fn open(dir: &Path) -> Result<Sequence, RgbdError> {
 /// Opens every `seq-*` directory of a 3DMatch scene, in name order. A scene directory
 /// without `seq-*` subdirectories is opened as one sequence.
 pub fn open_scene(scene_dir: &Path) -> Result<Vec<Sequence>, RgbdError> {
+    open_scene_with(scene_dir, true)
+}
+
+/// As [`open_scene`], reading pose files only where `read_poses` ([`open_with`]).
+pub fn open_scene_with(scene_dir: &Path, read_poses: bool) -> Result<Vec<Sequence>, RgbdError> {
     let mut seqs: Vec<String> = list_dir(scene_dir)?
         .into_iter()
         .filter(|n| n.starts_with("seq-") && scene_dir.join(n).is_dir())
         .collect();
     seqs.sort();
     if seqs.is_empty() {
-        return Ok(vec![open(scene_dir)?]);
+        return Ok(vec![open_with(scene_dir, read_poses)?]);
     }
     let scene = dir_name(scene_dir);
     seqs.iter()
         .map(|s| {
-            let mut seq = open(&scene_dir.join(s))?;
+            let mut seq = open_with(&scene_dir.join(s), read_poses)?;
             seq.rename(format!("{scene}/{s}"));
             Ok(seq)
         })

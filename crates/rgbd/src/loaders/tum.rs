@@ -114,6 +114,9 @@ pub struct TumOptions {
     /// `None` uses `<seq>/associations.txt` where it exists, else associates `rgb.txt`
     /// and `depth.txt`.
     pub associations: Option<PathBuf>,
+    /// Whether `groundtruth.txt` is read. `false` (training on unlabeled video) leaves every
+    /// frame without a pose and keeps the frames the ground truth does not cover.
+    pub read_ground_truth: bool,
 }
 
 impl TumOptions {
@@ -125,6 +128,7 @@ impl TumOptions {
             offset: 0.0,
             depth_scale: DEPTH_SCALE,
             associations: None,
+            read_ground_truth: true,
         }
     }
 }
@@ -359,7 +363,7 @@ pub fn open(dir: &Path, options: &TumOptions) -> Result<Sequence, RgbdError> {
         None => associate_lists(dir, options)?,
     };
     let gt_path = dir.join("groundtruth.txt");
-    let ground_truth = if gt_path.is_file() {
+    let ground_truth = if options.read_ground_truth && gt_path.is_file() {
         let mut rows = parse_tum_trajectory(&read_text(&gt_path)?, &gt_path)?;
         rows.sort_by(|a, b| a.0.total_cmp(&b.0));
         Some(rows)

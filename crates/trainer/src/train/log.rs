@@ -73,6 +73,9 @@ pub struct StepRecord {
     /// nothing was, and for logs written before the counts existed.
     #[serde(default)]
     pub left_out: SkipCounts,
+    /// The source the clip came from, where several are mixed (`data.sources`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
     /// Seconds per stage.
     pub seconds: StepSeconds,
 }

@@ -18,7 +18,7 @@ pub mod step;
 pub mod validate;
 
 pub use checkpoint::TrainState;
-pub use data::ClipSource;
+pub use data::{ClipSource, validation_clips};
 pub use log::{StepRecord, StepSeconds};
 pub use run::{RunSummary, STOP_FILE, TrainRunOptions, run, run_with_progress};
 pub use step::Trainer;

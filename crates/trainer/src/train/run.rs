@@ -178,11 +178,14 @@ pub fn run_with_progress(
             break;
         }
         let data_clock = Instant::now();
-        let (_, clip) = source.clip(trainer.step())?;
+        let (part, _, clip) = source.clip(trainer.step())?;
         let prepared = prepare(config, &clip, options.device)?;
         let data_seconds = data_clock.elapsed().as_secs_f64();
         let mut record: StepRecord = trainer.train_step(&prepared)?;
         record.seconds.data = data_seconds;
+        if source.source_names().len() > 1 {
+            record.source = Some(source.source_names()[part].to_string());
+        }
         record.seconds.total += data_seconds;
         steps_log.write(&record)?;
         let done = trainer.step();

@@ -76,8 +76,28 @@ fn trainable(net: &FeatureNetwork) -> Vec<(String, Tensor)> {
 impl Trainer {
     /// A fresh run at step 0: the network initialised from `config.optim.seed`.
     pub fn new(config: &TrainConfig, device: Device) -> Result<Self, TrainerError> {
+        Self::fresh(config, device, true)
+    }
+
+    /// A run at step 0; the initial weights are read only when `initial_weights` (a
+    /// resumed run overwrites every parameter, so it does not need them).
+    fn fresh(
+        config: &TrainConfig,
+        device: Device,
+        initial_weights: bool,
+    ) -> Result<Self, TrainerError> {
         config.validate()?;
-        let net = FeatureNetwork::with_seed(&network_config(config), device, config.optim.seed)?;
+        let mut net =
+            FeatureNetwork::with_seed(&network_config(config), device, config.optim.seed)?;
+        if let Some(path) = config.optim.initial_weights.as_ref().filter(|_| initial_weights) {
+            let path = Path::new(path);
+            let weights = if path.is_dir() {
+                path.join("network.safetensors")
+            } else {
+                path.to_path_buf()
+            };
+            net.load_weights_any_kernel(&weights)?;
+        }
         let o = &config.optim;
         Ok(Self {
             params: trainable(&net),
@@ -114,7 +134,7 @@ impl Trainer {
                 ),
             });
         }
-        let mut trainer = Self::new(&stored.config, device)?;
+        let mut trainer = Self::fresh(&stored.config, device, false)?;
         let (optimizer, state) = checkpoint::load(dir, &mut trainer.net, config)?;
         trainer.optimizer = optimizer;
         trainer.state = TrainState {
@@ -184,6 +204,7 @@ impl Trainer {
             clipped: false,
             skipped: None,
             left_out: SkipCounts::default(),
+            source: None,
             seconds: StepSeconds::default(),
         };
         let outcome = self.forward_backward(clip, step, &mut record, inspect);

@@ -7,5 +7,6 @@ mod baselines;
 mod common;
 mod default_model;
 mod pipeline;
+mod sources;
 mod train;
 mod train_configs;

@@ -122,7 +122,7 @@ mod resume {
         let config = tiny_config();
         let mut source = ClipSource::from_config(&config).unwrap();
         let mut clip_of = |step: usize| {
-            let (_, clip) = source.clip(step).unwrap();
+            let (_, _, clip) = source.clip(step).unwrap();
             PreparedClip::new(&clip, 64, config.data.max_depth, Device::Cpu).unwrap()
         };
         let clips: Vec<PreparedClip> = (0..3).map(&mut clip_of).collect();

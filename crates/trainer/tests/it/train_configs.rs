@@ -21,3 +21,21 @@ fn configs_paper_toml_is_the_paper_preset() {
     let config = TrainConfig::from_toml_file(&config_file("paper.toml")).unwrap();
     assert_eq!(config, TrainConfig::paper());
 }
+
+#[test]
+fn configs_real_toml_keeps_its_validation_frames_out_of_training() {
+    let config = TrainConfig::from_toml_file(&config_file("real.toml")).unwrap();
+    let back: TrainConfig = toml::from_str(&config.to_toml()).unwrap();
+    assert_eq!(back, config, "the mixed-source configuration round-trips");
+    assert_eq!(config.data.image_size, 256);
+    assert!(config.data.augmentation.is_some());
+    let validation = config.data.validation.as_ref().unwrap();
+    let [v0, v1] = validation.frames.unwrap();
+    for source in &config.data.sources {
+        if source.optional == validation.optional && source.path == validation.path {
+            let [t0, t1] = source.frames.expect("a shared video is split by frames");
+            // Clips lie inside their source's range, so disjoint ranges keep them apart.
+            assert!(t1 <= v0 || v1 <= t0, "{source:?} overlaps {validation:?}");
+        }
+    }
+}
