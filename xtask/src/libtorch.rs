@@ -23,6 +23,11 @@ pub const TORCH_VERSION: &str = "2.13.0";
 /// Marker written inside the cache directory once the install is verified.
 const COMPLETE_MARKER: &str = ".anchorreg-complete";
 
+/// glibc allocator settings for processes that run libtorch (see [`Libtorch::env`]):
+/// huge pages for large blocks, no mmap for blocks under 4 GiB, no trimming.
+pub const GLIBC_TUNABLES: &str = "glibc.malloc.hugetlb=1:glibc.malloc.mmap_threshold=4294967295:\
+     glibc.malloc.trim_threshold=4294967295";
+
 /// A usable libtorch installation.
 pub struct Libtorch {
     /// The directory holding `include/` and `lib/`.
@@ -75,6 +80,14 @@ impl Libtorch {
         // with two, same loaded machine; docs/benchmarks.md).
         if std::env::var_os("OMP_NUM_THREADS").is_none_or(|v| v.is_empty()) {
             env.push(("OMP_NUM_THREADS".into(), "1".into()));
+        }
+        // glibc returns every freed block above 32 MB to the kernel and faults it in again,
+        // page by page, on the next allocation; libtorch allocates and frees the 67 MB coarse
+        // plans and their gradients dozens of times a step. Keeping freed memory and backing
+        // it by huge pages took a 256 px training step from 17.0 s to 9.1 s
+        // (docs/benchmarks.md, "Allocator settings").
+        if std::env::var_os("GLIBC_TUNABLES").is_none_or(|v| v.is_empty()) {
+            env.push(("GLIBC_TUNABLES".into(), GLIBC_TUNABLES.into()));
         }
         env
     }

@@ -73,18 +73,64 @@ pub fn cycle_consistency_loss(s_ij: &Tensor, s_ji: &Tensor, estimate: CycleEstim
                 + norm(s_ij.matmul(s_ji) - &eye_m, m)
                 + norm(s_ji.matmul(s_ij) - &eye_n, n)
         }
-        CycleEstimate::Stochastic { probes } => {
-            let z_m = rademacher(m, probes, s_ij.kind(), s_ij.device());
-            let z_n = rademacher(n, probes, s_ij.kind(), s_ij.device());
-            let mean_sq =
-                |az: Tensor, dim: i64| az.square().sum(Kind::Double) / (probes * dim) as f64;
-            // (S S^T - I) z = S (S^T z) - z, and so on.
-            mean_sq(s_ij.matmul(&s_ij.transpose(0, 1).matmul(&z_m)) - &z_m, m)
-                + mean_sq(s_ij.transpose(0, 1).matmul(&s_ij.matmul(&z_n)) - &z_n, n)
-                + mean_sq(s_ij.matmul(&s_ji.matmul(&z_m)) - &z_m, m)
-                + mean_sq(s_ji.matmul(&s_ij.matmul(&z_n)) - &z_n, n)
-        }
+        CycleEstimate::Stochastic { probes } => stochastic_cycle_loss(s_ij, s_ji, probes),
     }
+}
+
+/// The stochastic estimate with its gradient formed in closed form. With `A = S_ij`
+/// (`m x n`), `B = S_ji`, probes `z_m`, `z_n` and `c_m = 2 / (p m)`, `c_n = 2 / (p n)`:
+///
+/// ```text
+/// R1 = A A^T z_m - z_m   dT1/dA = c_m (R1 (A^T z_m)^T + z_m (A^T R1)^T)
+/// R2 = A^T A z_n - z_n   dT2/dA = c_n ((A z_n) R2^T + (A R2) z_n^T)
+/// R3 = A B z_m - z_m     dT3/dA = c_m R3 (B z_m)^T,   dT3/dB = c_m (A^T R3) z_m^T
+/// R4 = B A z_n - z_n     dT4/dB = c_n R4 (A z_n)^T,   dT4/dA = c_n (B^T R4) z_n^T
+/// ```
+///
+/// Each gradient is a sum of rank-`p` products, formed as one `[m, 6p] x [6p, n]` (and
+/// `[n, 2p] x [2p, m]`) product and attached by `value + <A, G_A> + <B, G_B> - (same,
+/// detached)`. Autograd through the products would instead build about twenty dense
+/// `m x n` intermediates in the backward pass, which at 256 px (4096 coarse cells) cost
+/// seconds a step.
+fn stochastic_cycle_loss(s_ij: &Tensor, s_ji: &Tensor, probes: i64) -> Tensor {
+    let (m, n) = (s_ij.size()[0], s_ij.size()[1]);
+    let z_m = rademacher(m, probes, s_ij.kind(), s_ij.device());
+    let z_n = rademacher(n, probes, s_ij.kind(), s_ij.device());
+    let (c_m, c_n) = (2.0 / (probes * m) as f64, 2.0 / (probes * n) as f64);
+    let (value, g_ij, g_ji) = tch::no_grad(|| {
+        // One contiguous copy each: the inner block of a plan is a strided view, and a
+        // matrix product of a strided view copies it again every time.
+        let (a, b) = (s_ij.detach().contiguous(), s_ji.detach().contiguous());
+        let (at, bt) = (a.transpose(0, 1), b.transpose(0, 1));
+        let at_zm = at.matmul(&z_m);
+        let a_zn = a.matmul(&z_n);
+        let b_zm = b.matmul(&z_m);
+        let r1 = a.matmul(&at_zm) - &z_m;
+        let r2 = at.matmul(&a_zn) - &z_n;
+        let r3 = a.matmul(&b_zm) - &z_m;
+        let r4 = b.matmul(&a_zn) - &z_n;
+        let mean_sq = |r: &Tensor, dim: i64| r.square().sum(Kind::Double) / (probes * dim) as f64;
+        let value = mean_sq(&r1, m) + mean_sq(&r2, n) + mean_sq(&r3, m) + mean_sq(&r4, n);
+        let left = Tensor::cat(
+            &[
+                &r1 * c_m,
+                &z_m * c_m,
+                &a_zn * c_n,
+                a.matmul(&r2) * c_n,
+                &r3 * c_m,
+                bt.matmul(&r4) * c_n,
+            ],
+            1,
+        );
+        let right = Tensor::cat(&[&at_zm, &at.matmul(&r1), &r2, &z_n, &b_zm, &z_n], 1);
+        let g_ij = left.matmul(&right.transpose(0, 1));
+        let left = Tensor::cat(&[at.matmul(&r3) * c_m, &r4 * c_n], 1);
+        let right = Tensor::cat(&[&z_m, &a_zn], 1);
+        let g_ji = left.matmul(&right.transpose(0, 1));
+        (value, g_ij, g_ji)
+    });
+    let surrogate = (s_ij * g_ij).sum(Kind::Double) + (s_ji * g_ji).sum(Kind::Double);
+    value + &surrogate - surrogate.detach()
 }
 
 /// The exact squared-norm version of [`cycle_consistency_loss`] (each term divided by
@@ -190,6 +236,45 @@ mod tests {
             .sum::<f64>()
             / trials as f64;
         assert_relative_eq!(mean, exact, max_relative = 0.05);
+    }
+
+    /// The stochastic loss as autograd of its matrix products: the reference of the
+    /// closed-form gradient.
+    fn stochastic_by_autograd(s_ij: &Tensor, s_ji: &Tensor, probes: i64) -> Tensor {
+        let (m, n) = (s_ij.size()[0], s_ij.size()[1]);
+        let z_m = rademacher(m, probes, s_ij.kind(), s_ij.device());
+        let z_n = rademacher(n, probes, s_ij.kind(), s_ij.device());
+        let mean_sq = |az: Tensor, dim: i64| az.square().sum(Kind::Double) / (probes * dim) as f64;
+        mean_sq(s_ij.matmul(&s_ij.transpose(0, 1).matmul(&z_m)) - &z_m, m)
+            + mean_sq(s_ij.transpose(0, 1).matmul(&s_ij.matmul(&z_n)) - &z_n, n)
+            + mean_sq(s_ij.matmul(&s_ji.matmul(&z_m)) - &z_m, m)
+            + mean_sq(s_ji.matmul(&s_ij.matmul(&z_n)) - &z_n, n)
+    }
+
+    #[test]
+    fn the_closed_form_stochastic_gradient_equals_autograd() {
+        for (m, n, tied) in [(7, 5, false), (6, 6, true), (13, 9, true)] {
+            let a = Tensor::rand([m, n], options()).set_requires_grad(true);
+            let b_own = Tensor::rand([n, m], options()).set_requires_grad(true);
+            let b = if tied { a.transpose(0, 1) } else { b_own.shallow_clone() };
+            tch::manual_seed(3);
+            let fast = cycle_consistency_loss(&a, &b, CycleEstimate::Stochastic { probes: 4 });
+            tch::manual_seed(3);
+            let reference = stochastic_by_autograd(&a, &b, 4);
+            assert_relative_eq!(
+                fast.double_value(&[]),
+                reference.double_value(&[]),
+                max_relative = 1e-12
+            );
+            let inputs: Vec<&Tensor> = if tied { vec![&a] } else { vec![&a, &b_own] };
+            let g_fast = Tensor::run_backward(&[&fast], &inputs, false, false);
+            let g_ref = Tensor::run_backward(&[&reference], &inputs, false, false);
+            for (k, (x, y)) in g_fast.iter().zip(&g_ref).enumerate() {
+                let diff = (x - y).abs().max().double_value(&[]);
+                let scale = y.abs().max().double_value(&[]);
+                assert!(diff <= 1e-12 * scale.max(1.0), "{m}x{n} tied {tied} input {k}: {diff}");
+            }
+        }
     }
 
     #[test]

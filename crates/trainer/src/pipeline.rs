@@ -21,7 +21,7 @@ use anchorreg::pipeline::anchors::{
 };
 use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg::pipeline::inner::{
-    PixelSettings, match_pair, to_se3, update_pose, window_pixel_union,
+    PixelSettings, WindowDescriptors, match_pair, to_se3, update_pose, window_pixel_union,
 };
 
 /// Seconds spent in each stage of a forward pass.
@@ -176,6 +176,7 @@ pub fn forward(
 
     if !warming_up && !anchors.is_empty() {
         let clock = Instant::now();
+        let window_pixels = window_pixel_union(&anchors, &clip.half, pipe.window);
         let fine = if net.attention().uses_distance_embedding() {
             // The distance embedding measures each pixel against its frame's anchors.
             let k = anchors.len() as i64;
@@ -198,18 +199,12 @@ pub fn forward(
                 anchors: &anchor_points,
                 anchor_valid: Some(&anchor_valid),
             };
-            refine(
-                net,
-                &backbone.features,
-                Some(&geometry),
-                &anchors,
-                clip,
-                pipe.window,
-            )?
+            refine(net, &backbone.features, Some(&geometry), clip, &window_pixels)?
         } else {
-            refine(net, &backbone.features, None, &anchors, clip, pipe.window)?
+            refine(net, &backbone.features, None, clip, &window_pixels)?
         };
-        let fine_descriptors = net.fine_descriptors(&fine)?;
+        let fine_descriptors =
+            WindowDescriptors::gather(&net.fine_descriptors(&fine)?, &window_pixels);
         times.fine_matching += clock.elapsed().as_secs_f64();
         let settings = PixelSettings {
             temperature: &temperature,
@@ -416,15 +411,13 @@ fn refine(
     net: &FeatureNetwork,
     features: &Tensor,
     geometry: Option<&anchorreg_network::AnchorGeometry<'_>>,
-    anchors: &Anchors,
     clip: &PreparedClip,
-    window: usize,
+    window_pixels: &[Vec<i64>],
 ) -> Result<Tensor, TrainerError> {
     let grid = &clip.half[0];
     let tokens = grid.width * grid.height;
     if net.config().attention.mode.uses_softmax(tokens) {
-        let pixels = window_pixel_union(anchors, &clip.half, window);
-        Ok(net.refine_map_at(features, geometry, &pixels)?)
+        Ok(net.refine_map_at(features, geometry, window_pixels)?)
     } else {
         Ok(net.refine(features, geometry)?)
     }

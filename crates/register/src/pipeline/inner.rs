@@ -136,6 +136,67 @@ pub fn window_pixel_union(anchors: &Anchors, grids: &[PointGrid], window: usize)
         .collect()
 }
 
+/// The fine descriptors of the pixels the windows read, gathered from the `[V, D, H, W]`
+/// map once per forward pass. Each window then indexes this compact `[P_v, D]` block, so
+/// autograd's backward of a window gather zero-fills a block of `P_v` rows, not the whole
+/// map of every view (at 256 px a map gather's backward writes 25 MB, and a step gathers
+/// some 800 windows).
+pub struct WindowDescriptors {
+    /// Per view, `[P_v, D]`: the descriptors of its gathered pixels.
+    rows: Vec<Tensor>,
+    /// Per view and grid pixel: its row in `rows`, or -1 where it was not gathered.
+    slot: Vec<Vec<i64>>,
+}
+
+impl WindowDescriptors {
+    /// Gathers the pixels `pixels[v]` (flat `y * W + x`, e.g. [`window_pixel_union`]) of
+    /// each view of `descriptors` (`[V, D, H, W]`).
+    pub fn gather(descriptors: &Tensor, pixels: &[Vec<i64>]) -> Self {
+        let size = descriptors.size();
+        let (views, dim, area) = (size[0], size[1], size[2] * size[3]);
+        let flat = descriptors.view([views, dim, area]);
+        let device = descriptors.device();
+        let mut rows = Vec::with_capacity(pixels.len());
+        let mut slot = Vec::with_capacity(pixels.len());
+        for (v, list) in pixels.iter().enumerate() {
+            let mut lookup = vec![-1i64; area as usize];
+            for (k, &p) in list.iter().enumerate() {
+                lookup[p as usize] = k as i64;
+            }
+            let index = Tensor::from_slice(list).to_device(device);
+            rows.push(flat.get(v as i64).index_select(1, &index).transpose(0, 1));
+            slot.push(lookup);
+        }
+        Self { rows, slot }
+    }
+
+    /// Every pixel of every view (the test-time inner iterations, which take no
+    /// gradient).
+    pub fn every_pixel(descriptors: &Tensor) -> Self {
+        let size = descriptors.size();
+        let all: Vec<i64> = (0..size[2] * size[3]).collect();
+        Self::gather(descriptors, &vec![all; size[0] as usize])
+    }
+
+    /// `[n, D]` descriptors of `pixels` of `view`; a pixel that was not gathered is
+    /// [`RegisterError::Shape`].
+    fn window(&self, view: usize, pixels: &[usize]) -> Result<Tensor, RegisterError> {
+        let slots: Vec<i64> = pixels
+            .iter()
+            .map(|&p| self.slot[view].get(p).copied().unwrap_or(-1))
+            .collect();
+        if slots.iter().any(|&s| s < 0) {
+            return Err(RegisterError::Shape {
+                what: format!("window pixels of view {view} outside the gathered descriptors"),
+                expected: vec![pixels.len() as i64],
+                got: vec![slots.iter().filter(|&&s| s >= 0).count() as i64],
+            });
+        }
+        let rows = &self.rows[view];
+        Ok(rows.index_select(0, &Tensor::from_slice(&slots).to_device(rows.device())))
+    }
+}
+
 /// Pixels of the window of side `w` centred at `c` (rounded to the nearest pixel, ties
 /// down, clamped inside the grid). Ties down: an anchor at the centre `2u + 0.5` of a
 /// coarse cell's 2x2 fine block gets the block's top-left pixel `2u`, the fine position
@@ -174,7 +235,7 @@ fn pixel_points(grid: &PointGrid, pixels: &[usize]) -> Vec<Point2<f64>> {
 #[allow(clippy::too_many_arguments)]
 pub fn match_pair(
     tape: &mut Tape,
-    descriptors: &Tensor,
+    descriptors: &WindowDescriptors,
     anchors: &Anchors,
     grids: &[PointGrid],
     i: usize,
@@ -224,8 +285,6 @@ pub fn match_pair(
     } else {
         None
     };
-    let feature_dim = descriptors.size()[1];
-    let flat = descriptors.view([descriptors.size()[0], feature_dim, -1]);
     let sinkhorn_options = SinkhornOptions::to_tolerance(1e-6, settings.iterations);
     let sampson = SampsonOptions::default();
     let mut result = PairMatch {
@@ -236,10 +295,8 @@ pub fn match_pair(
         target: Vec::new(),
     };
     for (b, (wi, wj)) in windows.iter().enumerate() {
-        let index_i = Tensor::from_slice(&wi.iter().map(|&p| p as i64).collect::<Vec<_>>());
-        let index_j = Tensor::from_slice(&wj.iter().map(|&p| p as i64).collect::<Vec<_>>());
-        let zi = flat.get(i as i64).index_select(1, &index_i).transpose(0, 1); // [w^2, D]
-        let zj = flat.get(j as i64).index_select(1, &index_j).transpose(0, 1);
+        let zi = descriptors.window(i, wi)?; // [w^2, D]
+        let zj = descriptors.window(j, wj)?;
         let mut scores = zi.matmul(&zj.transpose(0, 1)) / settings.temperature;
         if let Some(eta) = &eta {
             scores -= eta.get(b as i64).to_kind(Kind::Float);

@@ -13,7 +13,9 @@ use crate::RegisterError;
 use crate::bridge::Tape;
 use crate::pipeline::anchors::Anchors;
 use crate::pipeline::clip::{PointGrid, PreparedClip};
-use crate::pipeline::inner::{PixelSettings, match_pair, to_se3, update_pose};
+use crate::pipeline::inner::{
+    PixelSettings, WindowDescriptors, match_pair, to_se3, update_pose,
+};
 
 /// Fine Sinkhorn iterations of the optional inner iterations: those of the CPU preset the
 /// default model was trained with.
@@ -83,6 +85,7 @@ impl Registrar {
         let mut hidden = gru.initial_hidden(1);
         let mut tape = Tape::new();
         let mut current = t_ij;
+        let windows = WindowDescriptors::every_pixel(fine);
         for iteration in 0..self.config.inner_iterations {
             let stopped = |why: &str| {
                 format!(
@@ -93,7 +96,7 @@ impl Registrar {
             };
             let Some(pair) = match_pair(
                 &mut tape,
-                fine,
+                &windows,
                 &anchors,
                 &prepared.half,
                 0,

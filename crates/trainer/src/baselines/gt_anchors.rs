@@ -30,7 +30,9 @@ use crate::pipeline::{SkipCounts, StageTimes, StepOutput};
 use anchorreg::bridge::Tape;
 use anchorreg::pipeline::anchors::{Anchors, poses_from_anchors};
 use anchorreg::pipeline::clip::PreparedClip;
-use anchorreg::pipeline::inner::{PixelSettings, kabsch_pose, match_pair, to_se3};
+use anchorreg::pipeline::inner::{
+    PixelSettings, WindowDescriptors, kabsch_pose, match_pair, to_se3, window_pixel_union,
+};
 
 /// Samples up to `count` anchors visible in every frame of `clip` from its ground-truth
 /// poses (see the module docs), in a random order seeded by `seed`.
@@ -170,7 +172,10 @@ pub fn forward(
         anchor_valid: Some(&anchor_valid.to_device(net.device())),
     };
     let fine = net.refine(&backbone.features, Some(&geometry))?;
-    let descriptors = net.fine_descriptors(&fine)?;
+    let descriptors = WindowDescriptors::gather(
+        &net.fine_descriptors(&fine)?,
+        &window_pixel_union(&anchors, &clip.half, pipe.window),
+    );
     times.features += clock.elapsed().as_secs_f64();
 
     let scalars = net.scalars();
