@@ -108,6 +108,46 @@ impl PreparedClip {
                 reason: format!("a clip needs at least 2 frames, got {}", frames.len()),
             });
         }
+        Self::build(frames, size, max_depth, device)
+    }
+
+    /// One frame prepared on its own, to be [`Self::join`]ed with others later (a
+    /// sequence prepares each frame once for the pairs it is part of).
+    pub fn single(
+        frame: &RgbdFrame,
+        size: u32,
+        max_depth: f32,
+        device: Device,
+    ) -> Result<Self, RegisterError> {
+        Self::build(&[frame], size, max_depth, device)
+    }
+
+    /// The clip of the frames of `parts`, in order: exactly what [`Self::from_frames`]
+    /// builds from their frames (preparation is per frame).
+    pub fn join(parts: &[&PreparedClip]) -> Self {
+        let cat = |pick: fn(&PreparedClip) -> &Tensor| {
+            Tensor::cat(&parts.iter().map(|p| pick(p)).collect::<Vec<_>>(), 0)
+        };
+        Self {
+            images: cat(|p| &p.images),
+            half_points: cat(|p| &p.half_points),
+            half_valid: cat(|p| &p.half_valid),
+            half: parts.iter().flat_map(|p| p.half.iter().cloned()).collect(),
+            quarter: parts.iter().flat_map(|p| p.quarter.iter().cloned()).collect(),
+            gt_poses: parts
+                .iter()
+                .map(|p| p.gt_poses.clone())
+                .collect::<Option<Vec<_>>>()
+                .map(|lists| lists.concat()),
+        }
+    }
+
+    fn build(
+        frames: &[&RgbdFrame],
+        size: u32,
+        max_depth: f32,
+        device: Device,
+    ) -> Result<Self, RegisterError> {
         if size < 16 || !size.is_multiple_of(4) {
             return Err(RegisterError::Config {
                 reason: format!("image size {size} must be a multiple of 4, at least 16"),

@@ -31,6 +31,10 @@
 //! sum_k c_k` with residuals `e_k = |T x_k - y_k|` and `tau = inlier_threshold_m`, times
 //! `min(1, n_inliers / 30)` so a pose carried by a handful of points is not trusted.
 //!
+//! A sequence computes each frame's backbone features and coarse descriptors once
+//! ([`Registrar::frame_features`], [`Registrar::register_features`]) for the pairs it is
+//! part of.
+//!
 //! Relative poses follow the workspace convention: `T_ij` maps camera-`i` points into
 //! camera `j`.
 
@@ -51,6 +55,7 @@ use anchorreg_geometry::Se3;
 use anchorreg_network::FeatureNetwork;
 use anchorreg_rgbd::RgbdFrame;
 use serde::{Deserialize, Serialize};
+use tch::Tensor;
 
 use crate::RegisterError;
 use crate::pipeline::clip::PreparedClip;
@@ -231,6 +236,49 @@ pub struct Registration {
     pub refinement: Option<RefinementReport>,
 }
 
+/// One frame prepared for the network with its backbone features and coarse descriptors
+/// ([`Registrar::frame_features`]), reusable for every pair the frame is part of.
+pub struct FrameFeatures {
+    /// The frame itself (the fine stage maps pixels back to it; the refinement reads its
+    /// depth).
+    pub frame: RgbdFrame,
+    prepared: PreparedClip,
+    features: Tensor,
+    descriptors: Tensor,
+    /// Seconds spent preparing the frame and computing its features.
+    pub seconds: [f64; 2],
+}
+
+fn check_frame_size(frame: &RgbdFrame) -> Result<(), RegisterError> {
+    let (w, h) = (frame.camera.width, frame.camera.height);
+    if w.min(h) < MIN_IMAGE_SIDE {
+        return Err(RegisterError::Data {
+            reason: format!(
+                "frame {} is {w}x{h} pixels; the network needs images of at least \
+                 {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE}",
+                frame.name
+            ),
+        });
+    }
+    Ok(())
+}
+
+fn check_depth(
+    grid: &crate::pipeline::clip::PointGrid,
+    frame: &RgbdFrame,
+    max_depth: f32,
+) -> Result<(), RegisterError> {
+    if grid.valid_fraction() == 0.0 {
+        return Err(RegisterError::Data {
+            reason: format!(
+                "frame {} has no valid depth within max_depth {max_depth} m in its centre crop",
+                frame.name
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Registers RGB-D frames with a trained network: the library's entry point.
 ///
 /// ```
@@ -355,49 +403,104 @@ impl Registrar {
     ) -> Result<Registration, RegisterError> {
         let cfg = &self.config;
         let mut worker = self.lock();
-        let Worker { net, scratch } = &mut *worker;
         let mut times = RegistrationTimes::default();
         let clock = Instant::now();
         let frames = [source, target];
         for frame in frames {
-            let (w, h) = (frame.camera.width, frame.camera.height);
-            if w.min(h) < MIN_IMAGE_SIDE {
-                return Err(RegisterError::Data {
-                    reason: format!(
-                        "frame {} is {w}x{h} pixels; the network needs images of at least \
-                         {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE}",
-                        frame.name
-                    ),
-                });
-            }
+            check_frame_size(frame)?;
         }
-        let prepared =
-            PreparedClip::from_frames(&frames, cfg.image_size, cfg.max_depth, net.device())?;
+        let device = worker.net.device();
+        let prepared = PreparedClip::from_frames(&frames, cfg.image_size, cfg.max_depth, device)?;
         for (grid, frame) in prepared.quarter.iter().zip(frames) {
-            if grid.valid_fraction() == 0.0 {
-                return Err(RegisterError::Data {
-                    reason: format!(
-                        "frame {} has no valid depth within max_depth {} m in its centre \
-                         crop",
-                        frame.name, cfg.max_depth
-                    ),
-                });
-            }
+            check_depth(grid, frame, cfg.max_depth)?;
         }
         times.prepare = clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
-        let backbone = net.extract(&prepared.images, false)?;
-        let descriptors = net.coarse_descriptors(&backbone.features)?;
+        let backbone = worker.net.extract(&prepared.images, false)?;
+        let descriptors = worker.net.coarse_descriptors(&backbone.features)?;
         times.features = clock.elapsed().as_secs_f64();
+        self.match_and_pose(
+            &mut worker,
+            &prepared,
+            &backbone.features,
+            &descriptors,
+            [source, target],
+            times,
+        )
+    }
 
+    /// Prepares `frame` and computes its backbone features and coarse descriptors once,
+    /// for every pair it takes part in ([`Self::register_features`]); a sequence computes
+    /// each frame's features once instead of once per pair.
+    pub fn frame_features(&self, frame: RgbdFrame) -> Result<FrameFeatures, RegisterError> {
+        tch::no_grad(|| {
+            let cfg = &self.config;
+            let worker = self.lock();
+            let clock = Instant::now();
+            check_frame_size(&frame)?;
+            let prepared =
+                PreparedClip::single(&frame, cfg.image_size, cfg.max_depth, worker.net.device())?;
+            check_depth(&prepared.quarter[0], &frame, cfg.max_depth)?;
+            let prepare = clock.elapsed().as_secs_f64();
+            let clock = Instant::now();
+            let backbone = worker.net.extract(&prepared.images, false)?;
+            let descriptors = worker.net.coarse_descriptors(&backbone.features)?;
+            Ok(FrameFeatures {
+                frame,
+                prepared,
+                features: backbone.features,
+                descriptors,
+                seconds: [prepare, clock.elapsed().as_secs_f64()],
+            })
+        })
+    }
+
+    /// Registers `source` to `target` from their [`FrameFeatures`]: the same stages as
+    /// [`Self::register`] after the features. The backbone runs per frame here, in pairs
+    /// there, which may move the result by float rounding. `times.prepare` and
+    /// `times.features` are zero: the features' own `seconds` hold them.
+    pub fn register_features(
+        &self,
+        source: &FrameFeatures,
+        target: &FrameFeatures,
+    ) -> Result<Registration, RegisterError> {
+        tch::no_grad(|| {
+            let mut worker = self.lock();
+            let prepared = PreparedClip::join(&[&source.prepared, &target.prepared]);
+            let features = Tensor::cat(&[&source.features, &target.features], 0);
+            let descriptors = Tensor::cat(&[&source.descriptors, &target.descriptors], 0);
+            self.match_and_pose(
+                &mut worker,
+                &prepared,
+                &features,
+                &descriptors,
+                [&source.frame, &target.frame],
+                RegistrationTimes::default(),
+            )
+        })
+    }
+
+    /// The stages after the features: coarse matches, fine matching, pose, the optional
+    /// inner iterations and refinement.
+    fn match_and_pose(
+        &self,
+        worker: &mut Worker,
+        prepared: &PreparedClip,
+        features: &Tensor,
+        descriptors: &Tensor,
+        [source, target]: [&RgbdFrame; 2],
+        mut times: RegistrationTimes,
+    ) -> Result<Registration, RegisterError> {
+        let cfg = &self.config;
+        let Worker { net, scratch } = worker;
         let clock = Instant::now();
         let scalars = net.scalars();
         let temperature = scalars.temperature().double_value(&[]);
         let (qi, qj) = (&prepared.quarter[0], &prepared.quarter[1]);
         let matches = coarse_matches(
             scratch,
-            &descriptors,
+            descriptors,
             temperature,
             scalars.coarse_dustbin().double_value(&[]),
             qi,
@@ -412,11 +515,11 @@ impl Registrar {
         let correspondences = if matches.is_empty() {
             Vec::new()
         } else {
-            let windows = self.select_windows(&prepared, &matches);
+            let windows = self.select_windows(prepared, &matches);
             self.refine_matches(
                 net,
-                &prepared,
-                &backbone.features,
+                prepared,
+                features,
                 &matches,
                 &windows,
                 temperature,
@@ -425,7 +528,7 @@ impl Registrar {
             )?
         };
         let fine = if cfg.inner_iterations > 0 && !matches.is_empty() {
-            Some(self.fine_descriptors(net, &prepared, &backbone.features, &matches)?)
+            Some(self.fine_descriptors(net, prepared, features, &matches)?)
         } else {
             None
         };
@@ -446,7 +549,7 @@ impl Registrar {
 
         if let (true, Some(fine), false) = (cfg.inner_iterations > 0, &fine, status.is_failed()) {
             let clock = Instant::now();
-            let (refined, stopped) = self.inner_iterations(net, &prepared, fine, &matches, pose)?;
+            let (refined, stopped) = self.inner_iterations(net, prepared, fine, &matches, pose)?;
             pose = refined;
             if let (Some(reason), RegistrationStatus::Ok) = (stopped, &status) {
                 status = RegistrationStatus::Degenerate { reason };

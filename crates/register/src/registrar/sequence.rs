@@ -19,7 +19,7 @@ use anchorreg_geometry::sync::{PairwisePose, SyncOptions, synchronize};
 use anchorreg_rgbd::RgbdFrame;
 use serde::Serialize;
 
-use super::{Registrar, RegistrationStatus};
+use super::{FrameFeatures, Registrar, RegistrationStatus};
 use crate::RegisterError;
 
 /// One registered pair of a sequence.
@@ -87,16 +87,18 @@ pub fn register_frames(
             reason: format!("a sequence needs at least two frames, got {count}"),
         });
     }
-    // The frames `k - 2 ..= k` still needed as sources.
-    let mut window: VecDeque<(usize, RgbdFrame)> = VecDeque::with_capacity(3);
+    // The frames `k - 2 ..= k` still needed as sources, with their features: each frame's
+    // backbone and coarse descriptors are computed once for its (up to four) pairs.
+    let mut window: VecDeque<(usize, FrameFeatures)> = VecDeque::with_capacity(3);
     let mut edges = Vec::with_capacity(pair_count(count));
     let mut timestamps = Vec::with_capacity(count);
     for j in 0..count {
-        let target = load(j)?;
-        timestamps.push(target.timestamp);
+        let frame = load(j)?;
+        timestamps.push(frame.timestamp);
+        let target = registrar.frame_features(frame)?;
         for (i, source) in &window {
             let clock = std::time::Instant::now();
-            let r = registrar.register(source, &target)?;
+            let r = registrar.register_features(source, &target)?;
             let edge = SequenceEdge {
                 i: *i,
                 j,

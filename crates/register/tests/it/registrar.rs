@@ -251,3 +251,42 @@ fn a_sequence_in_memory_gives_the_poses_of_the_frame_by_frame_registration() {
         Err(RegisterError::Data { .. })
     ));
 }
+
+#[test]
+fn features_computed_once_per_frame_give_the_pairwise_registration() {
+    let registrar = anchorreg::default_model::registrar(RegistrarConfig {
+        image_size: 128,
+        ..RegistrarConfig::default()
+    })
+    .unwrap();
+    for (k, (source, target)) in rendered_pairs().into_iter().enumerate() {
+        let pairwise = registrar.register(&source, &target).unwrap();
+        let a = registrar.frame_features(source.clone()).unwrap();
+        let b = registrar.frame_features(target.clone()).unwrap();
+        let reused = registrar.register_features(&a, &b).unwrap();
+        // The backbone runs per frame instead of in pairs: float rounding only.
+        let moved = pose_error(&reused.t_ij, &pairwise.t_ij).unwrap();
+        assert!(
+            moved.rotation_deg < 1e-3 && moved.translation_cm < 1e-3,
+            "pair {k}: {moved:?}"
+        );
+        assert_eq!(reused.status, pairwise.status, "pair {k}");
+        assert_eq!(
+            reused.correspondences.len(),
+            pairwise.correspondences.len(),
+            "pair {k}"
+        );
+        // The reverse pair reuses the same features.
+        let back = registrar.register_features(&b, &a).unwrap();
+        let there_and_back = pose_error(&(back.t_ij * reused.t_ij), &anchorreg_geometry::Se3::identity())
+            .unwrap();
+        assert!(there_and_back.rotation_deg < 2.0, "pair {k}: {there_and_back:?}");
+    }
+    // A frame the network cannot take is refused when its features are asked for.
+    let (mut small, _) = frames();
+    small.camera.width = 16;
+    assert!(matches!(
+        registrar.frame_features(small),
+        Err(RegisterError::Data { .. })
+    ));
+}

@@ -63,6 +63,31 @@ fn same(a: &[Tensor], b: &[Tensor]) -> bool {
 mod steps {
     use super::*;
 
+    #[test]
+    fn a_run_with_initial_weights_starts_from_them_with_any_attention_kernel() {
+        let _generator = lock_generator();
+        let dir = scratch("initial-weights");
+        let mut source = tiny_config();
+        source.optim.seed = 5;
+        source.pipeline.attention = anchorreg_trainer::AttentionKernel::Linear;
+        let saved = Trainer::new(&source, Device::Cpu)
+            .unwrap()
+            .save_checkpoint(&dir)
+            .unwrap();
+        let mut config = tiny_config();
+        config.optim.initial_weights = Some(saved.to_string_lossy().into_owned());
+        let warm = Trainer::new(&config, Device::Cpu).unwrap();
+        let from = Trainer::new(&source, Device::Cpu).unwrap();
+        assert!(same(&snapshot(&warm), &snapshot(&from)), "the weights are the saved ones");
+        let cold = Trainer::new(&tiny_config(), Device::Cpu).unwrap();
+        assert!(!same(&snapshot(&warm), &snapshot(&cold)));
+        // A missing file is an error naming it, not a silent fresh start.
+        config.optim.initial_weights = Some(dir.join("missing").to_string_lossy().into_owned());
+        let err = Trainer::new(&config, Device::Cpu).err().unwrap().to_string();
+        assert!(err.contains("missing"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     /// The loss of `trainer`'s network on `clip` at a fixed seed and step.
     fn loss_on(trainer: &Trainer, clip: &PreparedClip) -> f64 {
         tch::manual_seed(7);
