@@ -133,8 +133,8 @@ fn read_peer_poses(
 ) -> Result<std::collections::HashMap<(usize, usize), anchorreg_geometry::Se3>> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read the peer poses {}", path.display()))?;
-    let value: serde_json::Value = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not JSON", path.display()))?;
+    let value: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
     let Some(records) = value["records"][method].as_array() else {
         bail!(
             "{} holds no records of method `{method}` (records.{method})",
@@ -268,7 +268,10 @@ pub fn run(args: Args) -> Result<()> {
     let (net, trained, default_name) = model(&args)?;
     let given = match args.poses_from.as_str() {
         "network" | "identity" => None,
-        file => Some(read_peer_poses(std::path::Path::new(file), &args.peer_method)?),
+        file => Some(read_peer_poses(
+            std::path::Path::new(file),
+            &args.peer_method,
+        )?),
     };
     let default_name = match (args.poses_from.as_str(), &given) {
         ("identity", _) => "identity".to_string(),

@@ -45,7 +45,8 @@ pub mod registrar;
 
 pub use error::RegisterError;
 pub use registrar::{
-    Correspondence, FrameFeatures, Registrar, RegistrarConfig, Registration, RegistrationStatus, RegistrationTimes,
+    Correspondence, FrameFeatures, Registrar, RegistrarConfig, Registration, RegistrationStatus,
+    RegistrationTimes,
 };
 
 /// The README's Rust examples, compiled and run as doc tests of this crate.

@@ -89,7 +89,13 @@ pub struct RefinementReport {
 fn limited(depth: &[f32], max_depth: f32) -> Vec<f32> {
     depth
         .iter()
-        .map(|&z| if z.is_finite() && z > 0.0 && z <= max_depth { z } else { 0.0 })
+        .map(|&z| {
+            if z.is_finite() && z > 0.0 && z <= max_depth {
+                z
+            } else {
+                0.0
+            }
+        })
         .collect()
 }
 
@@ -137,8 +143,7 @@ pub fn refine_pose(
         Ok(v) => v,
         Err(e) => return keep(0.0, format!("overlap of the seed: {e}")),
     };
-    let fit = match point_to_plane_icp(&source.camera, &ds, &target.camera, &dt, seed, &options)
-    {
+    let fit = match point_to_plane_icp(&source.camera, &ds, &target.camera, &dt, seed, &options) {
         Ok(fit) => fit,
         Err(e) => return keep(before, format!("ICP: {e}")),
     };
@@ -154,9 +159,8 @@ pub fn refine_pose(
             overlap_before: before,
             overlap_after: after,
             rmse_m: Some(fit.rmse_m),
-            reason: (!applied).then(|| {
-                format!("the refined pose overlaps {after:.3}, the seed {before:.3}")
-            }),
+            reason: (!applied)
+                .then(|| format!("the refined pose overlaps {after:.3}, the seed {before:.3}")),
             seconds: clock.elapsed().as_secs_f64(),
         },
     )

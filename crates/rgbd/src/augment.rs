@@ -258,8 +258,14 @@ mod tests {
             // The principal point moves by the crop offset, an integer inside the frame.
             let (x0, y0) = (f.camera.cx - out.camera.cx, f.camera.cy - out.camera.cy);
             assert_eq!(x0, x0.round());
-            assert!(x0 >= 0.0 && x0 + f64::from(side) <= 80.0, "seed {seed}: x0 {x0}");
-            assert!(y0 >= 0.0 && y0 + f64::from(side) <= 60.0, "seed {seed}: y0 {y0}");
+            assert!(
+                x0 >= 0.0 && x0 + f64::from(side) <= 80.0,
+                "seed {seed}: x0 {x0}"
+            );
+            assert!(
+                y0 >= 0.0 && y0 + f64::from(side) <= 60.0,
+                "seed {seed}: y0 {y0}"
+            );
         }
     }
 
@@ -319,7 +325,12 @@ mod tests {
         gaussian_blur_rgb(&mut edge, w, h, 1.0);
         let at = |x: usize| edge[x * 3];
         assert!(at(0) < 1.0 && at(w - 1) > 254.0);
-        assert!(at(w / 2 - 1) > 40.0 && at(w / 2) < 215.0, "{} {}", at(7), at(8));
+        assert!(
+            at(w / 2 - 1) > 40.0 && at(w / 2) < 215.0,
+            "{} {}",
+            at(7),
+            at(8)
+        );
     }
 
     #[test]

@@ -124,7 +124,10 @@ impl SourceConfig {
             ));
         }
         if self.frame_gap == 0 {
-            return bad(format!("{field}.frame_gap ({}) must be positive", self.name));
+            return bad(format!(
+                "{field}.frame_gap ({}) must be positive",
+                self.name
+            ));
         }
         if !(self.weight.is_finite() && self.weight > 0.0) {
             return bad(format!(
@@ -377,11 +380,9 @@ impl TrainConfig {
             source.validate("data.validation")?;
         }
         if let Some(augmentation) = &self.data.augmentation {
-            augmentation
-                .validate()
-                .map_err(|e| TrainerError::Config {
-                    reason: format!("data.augmentation: {e}"),
-                })?;
+            augmentation.validate().map_err(|e| TrainerError::Config {
+                reason: format!("data.augmentation: {e}"),
+            })?;
         }
         if self.data.image_size < 32 || !self.data.image_size.is_multiple_of(16) {
             return bad(format!(

@@ -256,7 +256,11 @@ mod tests {
         for (m, n, tied) in [(7, 5, false), (6, 6, true), (13, 9, true)] {
             let a = Tensor::rand([m, n], options()).set_requires_grad(true);
             let b_own = Tensor::rand([n, m], options()).set_requires_grad(true);
-            let b = if tied { a.transpose(0, 1) } else { b_own.shallow_clone() };
+            let b = if tied {
+                a.transpose(0, 1)
+            } else {
+                b_own.shallow_clone()
+            };
             tch::manual_seed(3);
             let fast = cycle_consistency_loss(&a, &b, CycleEstimate::Stochastic { probes: 4 });
             tch::manual_seed(3);
@@ -272,7 +276,10 @@ mod tests {
             for (k, (x, y)) in g_fast.iter().zip(&g_ref).enumerate() {
                 let diff = (x - y).abs().max().double_value(&[]);
                 let scale = y.abs().max().double_value(&[]);
-                assert!(diff <= 1e-12 * scale.max(1.0), "{m}x{n} tied {tied} input {k}: {diff}");
+                assert!(
+                    diff <= 1e-12 * scale.max(1.0),
+                    "{m}x{n} tied {tied} input {k}: {diff}"
+                );
             }
         }
     }

@@ -199,7 +199,13 @@ pub fn forward(
                 anchors: &anchor_points,
                 anchor_valid: Some(&anchor_valid),
             };
-            refine(net, &backbone.features, Some(&geometry), clip, &window_pixels)?
+            refine(
+                net,
+                &backbone.features,
+                Some(&geometry),
+                clip,
+                &window_pixels,
+            )?
         } else {
             refine(net, &backbone.features, None, clip, &window_pixels)?
         };

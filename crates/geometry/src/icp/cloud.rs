@@ -68,7 +68,8 @@ impl OrganizedCloud {
         let dv = self.point(u, v + step)? - self.point(u, v0)?;
         let n = du.cross(&dv);
         let norm = n.norm();
-        if !(norm > 1e-12 * du.norm() * dv.norm()) || norm == 0.0 {
+        // Degenerate (collinear or coincident neighbours), or NaN.
+        if norm.is_nan() || norm <= 1e-12 * du.norm() * dv.norm() || norm == 0.0 {
             return None;
         }
         let n = n / norm;

@@ -150,7 +150,10 @@ pub fn point_to_plane_icp(
                     needed: options.min_pairs,
                 });
             }
-            last = (system.pairs, (system.squared / system.weight.max(1e-300)).sqrt());
+            last = (
+                system.pairs,
+                (system.squared / system.weight.max(1e-300)).sqrt(),
+            );
             // A tiny damping keeps a plane-only view (rank-deficient) solvable; the
             // unconstrained directions then do not move.
             let damped = system.hessian + Matrix6::identity() * (1e-9 * system.hessian.trace());
@@ -304,7 +307,9 @@ pub fn test_scene_depth(camera: &PinholeCamera, pose_cw: &Se3) -> Vec<f32> {
     let origin = pose_wc.translation;
     (0..w * h)
         .map(|k| {
-            let ray_c = camera.backproject((k % w) as f64, (k / w) as f64, 1.0).coords;
+            let ray_c = camera
+                .backproject((k % w) as f64, (k / w) as f64, 1.0)
+                .coords;
             let ray_w = pose_wc.transform_vector(&ray_c);
             let hit = planes
                 .iter()
@@ -398,7 +403,10 @@ mod tests {
         assert!(matches!(short, Err(GeometryError::LengthMismatch { .. })));
         let empty = vec![0.0f32; depth.len()];
         let none = point_to_plane_icp(&cam, &empty, &cam, &depth, &Se3::identity(), &opts);
-        assert!(matches!(none, Err(GeometryError::TooFewPoints { .. })), "{none:?}");
+        assert!(
+            matches!(none, Err(GeometryError::TooFewPoints { .. })),
+            "{none:?}"
+        );
         let mut nan_pose = Se3::identity();
         nan_pose.translation.x = f64::NAN;
         let nan = point_to_plane_icp(&cam, &depth, &cam, &depth, &nan_pose, &opts);

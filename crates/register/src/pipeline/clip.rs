@@ -133,7 +133,10 @@ impl PreparedClip {
             half_points: cat(|p| &p.half_points),
             half_valid: cat(|p| &p.half_valid),
             half: parts.iter().flat_map(|p| p.half.iter().cloned()).collect(),
-            quarter: parts.iter().flat_map(|p| p.quarter.iter().cloned()).collect(),
+            quarter: parts
+                .iter()
+                .flat_map(|p| p.quarter.iter().cloned())
+                .collect(),
             gt_poses: parts
                 .iter()
                 .map(|p| p.gt_poses.clone())

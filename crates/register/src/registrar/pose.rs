@@ -13,9 +13,7 @@ use crate::RegisterError;
 use crate::bridge::Tape;
 use crate::pipeline::anchors::Anchors;
 use crate::pipeline::clip::{PointGrid, PreparedClip};
-use crate::pipeline::inner::{
-    PixelSettings, WindowDescriptors, match_pair, to_se3, update_pose,
-};
+use crate::pipeline::inner::{PixelSettings, WindowDescriptors, match_pair, to_se3, update_pose};
 
 /// Fine Sinkhorn iterations of the optional inner iterations: those of the CPU preset the
 /// default model was trained with.

@@ -278,9 +278,15 @@ fn features_computed_once_per_frame_give_the_pairwise_registration() {
         );
         // The reverse pair reuses the same features.
         let back = registrar.register_features(&b, &a).unwrap();
-        let there_and_back = pose_error(&(back.t_ij * reused.t_ij), &anchorreg_geometry::Se3::identity())
-            .unwrap();
-        assert!(there_and_back.rotation_deg < 2.0, "pair {k}: {there_and_back:?}");
+        let there_and_back = pose_error(
+            &(back.t_ij * reused.t_ij),
+            &anchorreg_geometry::Se3::identity(),
+        )
+        .unwrap();
+        assert!(
+            there_and_back.rotation_deg < 2.0,
+            "pair {k}: {there_and_back:?}"
+        );
     }
     // A frame the network cannot take is refused when its features are asked for.
     let (mut small, _) = frames();

@@ -29,13 +29,13 @@ use std::path::{Path, PathBuf};
 use anchorreg_rgbd::augment::Augmentation;
 use anchorreg_rgbd::loaders::discover::open_dataset_with;
 use anchorreg_rgbd::loaders::{Sequence, threedmatch};
-use anchorreg_rgbd::samples;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence, scene_seed};
+use anchorreg_rgbd::samples;
 use anchorreg_rgbd::sampling::{ClipRef, ClipSampler};
 use anchorreg_rgbd::writer::RenderManifest;
 use anchorreg_rgbd::{Clip, RgbdError};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use crate::TrainerError;
 use crate::config::{SourceConfig, TrainConfig};

@@ -89,7 +89,12 @@ impl Trainer {
         config.validate()?;
         let mut net =
             FeatureNetwork::with_seed(&network_config(config), device, config.optim.seed)?;
-        if let Some(path) = config.optim.initial_weights.as_ref().filter(|_| initial_weights) {
+        if let Some(path) = config
+            .optim
+            .initial_weights
+            .as_ref()
+            .filter(|_| initial_weights)
+        {
             let path = Path::new(path);
             let weights = if path.is_dir() {
                 path.join("network.safetensors")

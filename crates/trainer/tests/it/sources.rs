@@ -12,8 +12,7 @@ use anchorreg_trainer::train::{ClipSource, TrainRunOptions, run};
 use crate::common::{self, lock_generator};
 
 fn scratch(name: &str) -> PathBuf {
-    let dir =
-        std::env::temp_dir().join(format!("anchorreg-sources-{name}-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("anchorreg-sources-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
@@ -93,10 +92,7 @@ fn mixed_config(sun3d: &Path, tum: &Path) -> TrainConfig {
     config.optim.steps = 3;
     config.optim.validate_every = 0;
     config.optim.checkpoint_every = 0;
-    config.data.sources = vec![
-        source("sun3d", sun3d, 3, 1.0),
-        source("tum", tum, 2, 1.0),
-    ];
+    config.data.sources = vec![source("sun3d", sun3d, 3, 1.0), source("tum", tum, 2, 1.0)];
     config.data.augmentation = Some(anchorreg_rgbd::augment::Augmentation::default());
     config
 }
@@ -130,7 +126,12 @@ fn training_never_reads_the_ground_truth() {
     };
     let clean_run = root.join("run-clean");
     let bad_run = root.join("run-corrupt");
-    let clean = run(&mixed_config(&clean_sun3d, &clean_tum), &clean_run, &options).unwrap();
+    let clean = run(
+        &mixed_config(&clean_sun3d, &clean_tum),
+        &clean_run,
+        &options,
+    )
+    .unwrap();
     let bad = run(&mixed_config(&bad_sun3d, &bad_tum), &bad_run, &options).unwrap();
     assert_eq!((clean.end_step, bad.end_step), (3, 3));
     let (a, b) = (
@@ -138,7 +139,10 @@ fn training_never_reads_the_ground_truth() {
         steps_without_timings(&bad_run),
     );
     assert_eq!(a.len(), 3);
-    assert_eq!(a, b, "the step logs differ when only the ground truth differs");
+    assert_eq!(
+        a, b,
+        "the step logs differ when only the ground truth differs"
+    );
     // Both sources were drawn from, and the steps trained.
     let sources: std::collections::BTreeSet<String> = a
         .iter()
@@ -165,7 +169,10 @@ fn mixed_sources_follow_their_weights_gaps_and_frame_ranges() {
         counts[part] += 1;
         let gap = config.data.sources[part].frame_gap;
         assert_eq!(clip.frames.len(), config.data.views);
-        assert!(clip.frames.windows(2).all(|w| w[1] - w[0] == gap), "{clip:?}");
+        assert!(
+            clip.frames.windows(2).all(|w| w[1] - w[0] == gap),
+            "{clip:?}"
+        );
         // The SUN3D source holds frames 2..12 only: positions 0..10 of its sequence.
         assert!(clip.frames.iter().all(|&f| f < 10), "{clip:?}");
     }
@@ -178,7 +185,10 @@ fn mixed_sources_follow_their_weights_gaps_and_frame_ranges() {
         .unwrap();
     assert_eq!(part, 0);
     assert_eq!(clip.frames[0].name, "frame-003162");
-    assert!(clip.frames.iter().all(|f| f.pose.is_none()), "training frames carry no pose");
+    assert!(
+        clip.frames.iter().all(|f| f.pose.is_none()),
+        "training frames carry no pose"
+    );
     std::fs::remove_dir_all(&root).unwrap();
 }
 

@@ -78,12 +78,18 @@ mod steps {
         config.optim.initial_weights = Some(saved.to_string_lossy().into_owned());
         let warm = Trainer::new(&config, Device::Cpu).unwrap();
         let from = Trainer::new(&source, Device::Cpu).unwrap();
-        assert!(same(&snapshot(&warm), &snapshot(&from)), "the weights are the saved ones");
+        assert!(
+            same(&snapshot(&warm), &snapshot(&from)),
+            "the weights are the saved ones"
+        );
         let cold = Trainer::new(&tiny_config(), Device::Cpu).unwrap();
         assert!(!same(&snapshot(&warm), &snapshot(&cold)));
         // A missing file is an error naming it, not a silent fresh start.
         config.optim.initial_weights = Some(dir.join("missing").to_string_lossy().into_owned());
-        let err = Trainer::new(&config, Device::Cpu).err().unwrap().to_string();
+        let err = Trainer::new(&config, Device::Cpu)
+            .err()
+            .unwrap()
+            .to_string();
         assert!(err.contains("missing"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
