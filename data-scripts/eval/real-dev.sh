@@ -7,14 +7,17 @@
 # merged into the tables. Writes out/eval/real/<model>/<set>/ (summary.md, summary.json,
 # pairs.json) and prints every table.
 #
-#   data-scripts/eval/real-dev.sh RPY_DIR MODEL NAME
+#   data-scripts/eval/real-dev.sh RPY_DIR MODEL NAME [--model-only]
+#
+# --model-only skips the identity and SIFT + RANSAC refinements (they do not depend on the
+# model) and merges those of an earlier run of NAME=ours-real when present.
 #
 # RPY_DIR: the fr1/rpy directory (the optional data set `tum-fr1-rpy`); MODEL: `default`, a
 # run, checkpoint or model directory; NAME: the row and directory name. The peers run first
 # when their summaries are missing (data-scripts/peers/run.sh sets up its own environment).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-rpy="$1"; model="$2"; name="$3"
+rpy="$1"; model="$2"; name="$3"; model_only="${4:-}"
 sun3d=data/samples/sun3d-office-fragment
 mkdir -p out/pairs
 for gap in 1 2 4; do
@@ -36,13 +39,22 @@ eval_set() { # SET DATASET PEERS PAIR-ARGS...
     local set="$1" dataset="$2" peers="$3"; shift 3
     local out="out/eval/real/$name/$set"
     local common=(--dataset "$dataset" --checkpoint "$model" --size 256 --device cpu "$@")
-    cargo xtask eval "${common[@]}" --poses-from identity --refine --out "$out/identity-refine"
-    cargo xtask eval "${common[@]}" --poses-from "$peers/pairs.json" --peer-method sift_ransac \
-        --refine --name "SIFT + RANSAC + refine" --out "$out/sift-refine"
+    local seeded="$out"
+    if [[ "$model_only" == --model-only ]]; then
+        seeded="out/eval/real/ours-real/$set"
+    else
+        cargo xtask eval "${common[@]}" --poses-from identity --refine --out "$out/identity-refine"
+        cargo xtask eval "${common[@]}" --poses-from "$peers/pairs.json" --peer-method sift_ransac \
+            --refine --name "SIFT + RANSAC + refine" --out "$out/sift-refine"
+    fi
     cargo xtask eval "${common[@]}" --name "$name + refine" --refine --out "$out/ours-refine"
     # Last, so that its table holds every row: ours, the identity, the peers, the refinements.
+    local extra=()
+    for d in "$seeded/identity-refine" "$seeded/sift-refine"; do
+        [[ -f "$d/summary.json" ]] && extra+=("$d")
+    done
     cargo xtask eval "${common[@]}" --name "$name" --out "$out/all" --peers "$peers" \
-        "$out/ours-refine" "$out/identity-refine" "$out/sift-refine" > /dev/null
+        "$out/ours-refine" "${extra[@]}" > /dev/null
     echo "## $set"; cat "$out/all/summary.md"
 }
 for gap in 1 2 4; do

@@ -231,8 +231,9 @@ pub struct Registration {
     pub inlier_fraction: f64,
     /// Time per stage.
     pub times: RegistrationTimes,
-    /// What the optional dense refinement did (`None` when it was not asked for or the
-    /// registration failed).
+    /// What the optional dense refinement did (`None`, and left out of the JSON, when it
+    /// was not asked for or the registration failed).
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub refinement: Option<RefinementReport>,
 }
 

@@ -233,6 +233,7 @@ pub fn sampler(config: &TrainConfig) -> ClipSampler {
 /// One source's sequences and the order its clips are drawn in.
 struct Part {
     name: String,
+    seed: u64,
     sequences: Sequences,
     sampler: ClipSampler,
     lengths: Vec<usize>,
@@ -246,17 +247,19 @@ impl Part {
         sequences: Sequences,
         sampler: ClipSampler,
         weight: f64,
+        seed: u64,
     ) -> Result<Self, TrainerError> {
         let lengths = sequences.lengths();
         let mut part = Self {
             name,
+            seed,
             sequences,
             sampler,
             lengths,
             weight,
             epoch: None,
         };
-        if part.epoch_clips(0, 0)?.is_empty() {
+        if part.epoch_clips(0)?.is_empty() {
             return Err(TrainerError::Data {
                 reason: format!(
                     "source {}: no sequence (lengths {:?}) has the {} frames a clip of {} \
@@ -272,9 +275,9 @@ impl Part {
         Ok(part)
     }
 
-    fn epoch_clips(&mut self, seed: u64, epoch: usize) -> Result<&[ClipRef], TrainerError> {
+    fn epoch_clips(&mut self, epoch: usize) -> Result<&[ClipRef], TrainerError> {
         if self.epoch.as_ref().map(|(e, _)| *e) != Some(epoch) {
-            let seed = seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            let seed = self.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
             let clips = self
                 .sampler
                 .epoch(&self.lengths, seed)
@@ -289,9 +292,9 @@ impl Part {
     }
 
     /// Clip `index` of the part's sequence of shuffled epochs.
-    fn clip_ref(&mut self, seed: u64, index: usize) -> Result<ClipRef, TrainerError> {
-        let n = self.epoch_clips(seed, 0)?.len();
-        Ok(self.epoch_clips(seed, index / n)?[index % n].clone())
+    fn clip_ref(&mut self, index: usize) -> Result<ClipRef, TrainerError> {
+        let n = self.epoch_clips(0)?.len();
+        Ok(self.epoch_clips(index / n)?[index % n].clone())
     }
 }
 
@@ -317,7 +320,7 @@ impl ClipSource {
         seed: u64,
     ) -> Result<Self, TrainerError> {
         Ok(Self {
-            parts: vec![Part::new("training".into(), sequences, sampler, 1.0)?],
+            parts: vec![Part::new("training".into(), sequences, sampler, 1.0, seed)?],
             seed,
             augmentation: None,
         })
@@ -345,6 +348,7 @@ impl ClipSource {
                         source_sequences(config, s, false, seed)?,
                         sampler,
                         s.weight,
+                        seed,
                     )
                 })
                 .collect::<Result<Vec<_>, _>>()?;
@@ -365,8 +369,7 @@ impl ClipSource {
 
     /// Clips per epoch (of the first source when several are mixed).
     pub fn clips_per_epoch(&mut self) -> Result<usize, TrainerError> {
-        let seed = self.seed;
-        Ok(self.parts[0].epoch_clips(seed, 0)?.len())
+        Ok(self.parts[0].epoch_clips(0)?.len())
     }
 
     /// Which source and clip training step `step` uses. With one source, clip `s mod n`
@@ -389,7 +392,7 @@ impl ClipSource {
             }
             chosen
         };
-        Ok((part, self.parts[part].clip_ref(seed, step)?))
+        Ok((part, self.parts[part].clip_ref(step)?))
     }
 
     /// The frames of training step `step`'s clip (augmented where configured), with the
