@@ -5,13 +5,12 @@ and median of the remaining position errors.
 
     python3 data-scripts/eval/ate.py ESTIMATE.txt GROUNDTRUTH.txt
     python3 data-scripts/eval/ate.py --peer-odometry PAIRS.json --method rgbd_odometry \
-        --timestamps TIMES.txt GROUNDTRUTH.txt
+        GROUNDTRUTH.txt
 
 The second form chains a peer's consecutive pairwise poses (`records.<method>[]`, pairs
-(k, k + 1), `t_ij` mapping camera k into camera k + 1) into a camera-to-world trajectory
-starting at the identity, frame k at the k-th timestamp of TIMES.txt (one per line, as the
-first column of a TUM trajectory of the same frames), and scores it the same way. Needs only
-numpy.
+(k, k + 1), `t_ij` mapping camera k into camera k + 1; a TUM frame's name is its timestamp)
+into a camera-to-world trajectory starting at the identity, and scores it the same way.
+Needs only numpy.
 """
 import argparse
 import json
@@ -65,20 +64,16 @@ def ate(est, gt):
             "max_m": float(errors.max())}
 
 
-def chain_peer(pairs_path, method, times_path):
-    records = json.load(open(pairs_path))["records"][method]
-    steps = {(r["i"], r["j"]): np.array(r["t_ij"]) for r in records}
-    times = [float(line.split()[0]) for line in open(times_path) if line.strip() and not line.startswith("#")]
-    first = min(i for i, _ in steps)
+def chain_peer(pairs_path, method):
+    """The peer's consecutive pairs chained; a TUM frame's name is its timestamp."""
+    records = sorted(json.load(open(pairs_path))["records"][method], key=lambda r: r["i"])
     pose = np.eye(4)
-    rows = []
-    for k, stamp in enumerate(times):
-        if k > 0:
-            t = steps.get((first + k - 1, first + k))
-            if t is None:
-                sys.exit(f"{pairs_path} has no pair ({first + k - 1}, {first + k})")
-            pose = pose @ np.linalg.inv(t)  # T_wc_{k} = T_wc_{k-1} inv(T_{k-1,k})
-        rows.append([stamp, *pose[:3, 3]])
+    rows = [[float(records[0]["name_i"]), 0.0, 0.0, 0.0]]
+    for r in records:
+        if r["j"] != r["i"] + 1:
+            sys.exit(f"{pairs_path}: pair ({r['i']}, {r['j']}) is not consecutive")
+        pose = pose @ np.linalg.inv(np.array(r["t_ij"]))  # T_wc_j = T_wc_i inv(T_ij)
+        rows.append([float(r["name_j"]), *pose[:3, 3]])
     return np.array(rows)
 
 
@@ -88,10 +83,9 @@ def main():
     p.add_argument("groundtruth")
     p.add_argument("--peer-odometry")
     p.add_argument("--method", default="rgbd_odometry")
-    p.add_argument("--timestamps")
     a = p.parse_args()
     gt = read_tum(a.groundtruth)
-    est = chain_peer(a.peer_odometry, a.method, a.timestamps) if a.peer_odometry else read_tum(a.estimate)
+    est = chain_peer(a.peer_odometry, a.method) if a.peer_odometry else read_tum(a.estimate)
     print(json.dumps(ate(est, gt), indent=1))
 
 
