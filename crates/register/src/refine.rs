@@ -9,8 +9,9 @@
 //! it did, and why not.
 
 use anchorreg_geometry::Se3;
-use anchorreg_geometry::icp::{IcpLevel, IcpOptions, overlap, point_to_plane_icp};
+use anchorreg_geometry::icp::{IcpLevel, IcpOptions, OrganizedCloud, cloud_overlap, refine_clouds};
 use anchorreg_rgbd::RgbdFrame;
+use anchorreg_rgbd::preprocess::limit_depth;
 use serde::{Deserialize, Serialize};
 
 /// The refinement's settings, in pixels of a 640-pixel-wide image (scaled to the frame's
@@ -85,18 +86,11 @@ pub struct RefinementReport {
     pub seconds: f64,
 }
 
-/// Depth with values beyond `max_depth` (and non-finite ones) set to invalid.
-fn limited(depth: &[f32], max_depth: f32) -> Vec<f32> {
-    depth
-        .iter()
-        .map(|&z| {
-            if z.is_finite() && z > 0.0 && z <= max_depth {
-                z
-            } else {
-                0.0
-            }
-        })
-        .collect()
+/// The frame's depth as a cloud, depth beyond `max_depth` (and non-finite) left out.
+fn cloud(frame: &RgbdFrame, max_depth: f32) -> Result<OrganizedCloud, String> {
+    let mut depth = frame.depth.clone();
+    limit_depth(&mut depth, f32::MIN_POSITIVE, max_depth);
+    OrganizedCloud::from_depth(&frame.camera, &depth).map_err(|e| format!("{}: {e}", frame.name))
 }
 
 /// Refines `seed` (`T_ij`, source into target) on the frames' depth maps; returns the pose
@@ -109,23 +103,8 @@ pub fn refine_pose(
     settings: &DenseRefinement,
 ) -> (Se3, RefinementReport) {
     let clock = std::time::Instant::now();
-    let (ds, dt) = (
-        limited(&source.depth, settings.max_depth),
-        limited(&target.depth, settings.max_depth),
-    );
     let options = settings.icp_options(source.camera.width);
     let stride = options.levels.last().map_or(1, |l| l.stride);
-    let measure = |pose: &Se3| {
-        overlap(
-            &source.camera,
-            &ds,
-            &target.camera,
-            &dt,
-            pose,
-            stride,
-            settings.overlap_distance_m,
-        )
-    };
     let keep = |before: f64, reason: String| {
         (
             *seed,
@@ -139,18 +118,20 @@ pub fn refine_pose(
             },
         )
     };
-    let before = match measure(seed) {
-        Ok(v) => v,
-        Err(e) => return keep(0.0, format!("overlap of the seed: {e}")),
+    let (cs, ct) = match (
+        cloud(source, settings.max_depth),
+        cloud(target, settings.max_depth),
+    ) {
+        (Ok(cs), Ok(ct)) => (cs, ct),
+        (Err(e), _) | (_, Err(e)) => return keep(0.0, format!("depth of {e}")),
     };
-    let fit = match point_to_plane_icp(&source.camera, &ds, &target.camera, &dt, seed, &options) {
+    let measure = |pose: &Se3| cloud_overlap(&cs, &ct, pose, stride, settings.overlap_distance_m);
+    let before = measure(seed);
+    let fit = match refine_clouds(&cs, &ct, seed, &options) {
         Ok(fit) => fit,
         Err(e) => return keep(before, format!("ICP: {e}")),
     };
-    let after = match measure(&fit.pose) {
-        Ok(v) => v,
-        Err(e) => return keep(before, format!("overlap of the refined pose: {e}")),
-    };
+    let after = measure(&fit.pose);
     let applied = after > before;
     (
         if applied { fit.pose } else { *seed },

@@ -122,14 +122,25 @@ pub fn point_to_plane_icp(
     initial: &Se3,
     options: &IcpOptions,
 ) -> Result<IcpResult, GeometryError> {
+    let source = OrganizedCloud::from_depth(source_camera, source_depth)?;
+    let target = OrganizedCloud::from_depth(target_camera, target_depth)?;
+    refine_clouds(&source, &target, initial, options)
+}
+
+/// [`point_to_plane_icp`] on clouds already back-projected (a caller that also measures
+/// their [`cloud_overlap`] builds them once).
+pub fn refine_clouds(
+    source: &OrganizedCloud,
+    target: &OrganizedCloud,
+    initial: &Se3,
+    options: &IcpOptions,
+) -> Result<IcpResult, GeometryError> {
     check_options(options)?;
     if !initial.to_matrix4().iter().all(|v| v.is_finite()) {
         return Err(GeometryError::NonFinite {
             what: "initial pose",
         });
     }
-    let source = OrganizedCloud::from_depth(source_camera, source_depth)?;
-    let target = OrganizedCloud::from_depth(target_camera, target_depth)?;
     let cos_limit = options.max_normal_angle_deg.to_radians().cos();
     let mut pose = *initial;
     let mut last = (0, f64::NAN);
@@ -141,7 +152,7 @@ pub fn point_to_plane_icp(
             .filter_map(|([u, v], p)| Some((p, source.normal(u, v, level.stride)?)))
             .collect();
         for _ in 0..level.iterations {
-            let system = normal_equations(&samples, &target, &pose, level, cos_limit);
+            let system = normal_equations(&samples, target, &pose, level, cos_limit);
             steps += 1;
             if system.pairs < options.min_pairs {
                 return Err(GeometryError::TooFewPoints {
@@ -187,9 +198,26 @@ pub fn overlap(
 ) -> Result<f64, GeometryError> {
     let source = OrganizedCloud::from_depth(source_camera, source_depth)?;
     let target = OrganizedCloud::from_depth(target_camera, target_depth)?;
+    Ok(cloud_overlap(
+        &source,
+        &target,
+        t_ij,
+        stride,
+        max_distance_m,
+    ))
+}
+
+/// [`overlap`] of clouds already back-projected.
+pub fn cloud_overlap(
+    source: &OrganizedCloud,
+    target: &OrganizedCloud,
+    t_ij: &Se3,
+    stride: usize,
+    max_distance_m: f64,
+) -> f64 {
     let samples = source.sample(stride);
     if samples.is_empty() {
-        return Ok(0.0);
+        return 0.0;
     }
     let close = samples
         .iter()
@@ -201,7 +229,7 @@ pub fn overlap(
                 .is_some_and(|q| (x - q).norm() <= max_distance_m)
         })
         .count();
-    Ok(close as f64 / samples.len() as f64)
+    close as f64 / samples.len() as f64
 }
 
 /// `J^T W J`, `J^T W r` and the residual sums of one step.
