@@ -96,25 +96,38 @@ fn stochastic_cycle_loss(s_ij: &Tensor, s_ji: &Tensor, probes: i64) -> Tensor {
     let (m, n) = (s_ij.size()[0], s_ij.size()[1]);
     let z_m = rademacher(m, probes, s_ij.kind(), s_ij.device());
     let z_n = rademacher(n, probes, s_ij.kind(), s_ij.device());
+    stochastic_cycle_loss_with_probes(s_ij, s_ji, &z_m, &z_n)
+}
+
+/// [`stochastic_cycle_loss`] with its probe matrices given (`z_m`: `[m, p]`, `z_n`:
+/// `[n, p]`), so a test can hold them fixed while the generator is shared.
+fn stochastic_cycle_loss_with_probes(
+    s_ij: &Tensor,
+    s_ji: &Tensor,
+    z_m: &Tensor,
+    z_n: &Tensor,
+) -> Tensor {
+    let (m, n) = (s_ij.size()[0], s_ij.size()[1]);
+    let probes = z_m.size()[1];
     let (c_m, c_n) = (2.0 / (probes * m) as f64, 2.0 / (probes * n) as f64);
     let (value, g_ij, g_ji) = tch::no_grad(|| {
         // One contiguous copy each: the inner block of a plan is a strided view, and a
         // matrix product of a strided view copies it again every time.
         let (a, b) = (s_ij.detach().contiguous(), s_ji.detach().contiguous());
         let (at, bt) = (a.transpose(0, 1), b.transpose(0, 1));
-        let at_zm = at.matmul(&z_m);
-        let a_zn = a.matmul(&z_n);
-        let b_zm = b.matmul(&z_m);
-        let r1 = a.matmul(&at_zm) - &z_m;
-        let r2 = at.matmul(&a_zn) - &z_n;
-        let r3 = a.matmul(&b_zm) - &z_m;
-        let r4 = b.matmul(&a_zn) - &z_n;
+        let at_zm = at.matmul(z_m);
+        let a_zn = a.matmul(z_n);
+        let b_zm = b.matmul(z_m);
+        let r1 = a.matmul(&at_zm) - z_m;
+        let r2 = at.matmul(&a_zn) - z_n;
+        let r3 = a.matmul(&b_zm) - z_m;
+        let r4 = b.matmul(&a_zn) - z_n;
         let mean_sq = |r: &Tensor, dim: i64| r.square().sum(Kind::Double) / (probes * dim) as f64;
         let value = mean_sq(&r1, m) + mean_sq(&r2, n) + mean_sq(&r3, m) + mean_sq(&r4, n);
         let left = Tensor::cat(
             &[
                 &r1 * c_m,
-                &z_m * c_m,
+                z_m * c_m,
                 &a_zn * c_n,
                 a.matmul(&r2) * c_n,
                 &r3 * c_m,
@@ -122,10 +135,10 @@ fn stochastic_cycle_loss(s_ij: &Tensor, s_ji: &Tensor, probes: i64) -> Tensor {
             ],
             1,
         );
-        let right = Tensor::cat(&[&at_zm, &at.matmul(&r1), &r2, &z_n, &b_zm, &z_n], 1);
+        let right = Tensor::cat(&[&at_zm, &at.matmul(&r1), &r2, z_n, &b_zm, z_n], 1);
         let g_ij = left.matmul(&right.transpose(0, 1));
         let left = Tensor::cat(&[at.matmul(&r3) * c_m, &r4 * c_n], 1);
-        let right = Tensor::cat(&[&z_m, &a_zn], 1);
+        let right = Tensor::cat(&[z_m, &a_zn], 1);
         let g_ji = left.matmul(&right.transpose(0, 1));
         (value, g_ij, g_ji)
     });
@@ -240,15 +253,14 @@ mod tests {
 
     /// The stochastic loss as autograd of its matrix products: the reference of the
     /// closed-form gradient.
-    fn stochastic_by_autograd(s_ij: &Tensor, s_ji: &Tensor, probes: i64) -> Tensor {
+    fn stochastic_by_autograd(s_ij: &Tensor, s_ji: &Tensor, z_m: &Tensor, z_n: &Tensor) -> Tensor {
         let (m, n) = (s_ij.size()[0], s_ij.size()[1]);
-        let z_m = rademacher(m, probes, s_ij.kind(), s_ij.device());
-        let z_n = rademacher(n, probes, s_ij.kind(), s_ij.device());
+        let probes = z_m.size()[1];
         let mean_sq = |az: Tensor, dim: i64| az.square().sum(Kind::Double) / (probes * dim) as f64;
-        mean_sq(s_ij.matmul(&s_ij.transpose(0, 1).matmul(&z_m)) - &z_m, m)
-            + mean_sq(s_ij.transpose(0, 1).matmul(&s_ij.matmul(&z_n)) - &z_n, n)
-            + mean_sq(s_ij.matmul(&s_ji.matmul(&z_m)) - &z_m, m)
-            + mean_sq(s_ji.matmul(&s_ij.matmul(&z_n)) - &z_n, n)
+        mean_sq(s_ij.matmul(&s_ij.transpose(0, 1).matmul(z_m)) - z_m, m)
+            + mean_sq(s_ij.transpose(0, 1).matmul(&s_ij.matmul(z_n)) - z_n, n)
+            + mean_sq(s_ij.matmul(&s_ji.matmul(z_m)) - z_m, m)
+            + mean_sq(s_ji.matmul(&s_ij.matmul(z_n)) - z_n, n)
     }
 
     #[test]
@@ -261,10 +273,12 @@ mod tests {
             } else {
                 b_own.shallow_clone()
             };
-            tch::manual_seed(3);
-            let fast = cycle_consistency_loss(&a, &b, CycleEstimate::Stochastic { probes: 4 });
-            tch::manual_seed(3);
-            let reference = stochastic_by_autograd(&a, &b, 4);
+            // The probes are drawn once and passed to both: libtorch's generator is
+            // shared with the tests running beside this one.
+            let z_m = rademacher(m, 4, Kind::Double, Device::Cpu);
+            let z_n = rademacher(n, 4, Kind::Double, Device::Cpu);
+            let fast = stochastic_cycle_loss_with_probes(&a, &b, &z_m, &z_n);
+            let reference = stochastic_by_autograd(&a, &b, &z_m, &z_n);
             assert_relative_eq!(
                 fast.double_value(&[]),
                 reference.double_value(&[]),
