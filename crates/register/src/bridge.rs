@@ -18,22 +18,32 @@
 //! parameter pass is one ordinary backward through the network. No second copy of a
 //! kernel in tch ops is needed.
 
+use std::marker::PhantomData;
+
 use tch::{Kind, Tensor};
 
 use crate::RegisterError;
 
-/// A dense host-side tensor in f64: row-major values and a shape.
+/// A scalar that host copies are made in: `f64`, every kernel's default, or `f32`, for
+/// the bandwidth-bound kernels on large inputs (the coarse Sinkhorn plans of 4096 x 4096
+/// cells), which then move half the bytes and skip a conversion each way.
+pub trait HostScalar: tch::kind::Element + Copy + 'static {}
+
+impl HostScalar for f32 {}
+impl HostScalar for f64 {}
+
+/// A dense host-side tensor: row-major values and a shape.
 #[derive(Debug, Clone, PartialEq)]
-pub struct HostTensor {
+pub struct HostTensor<T = f64> {
     /// Row-major values.
-    pub data: Vec<f64>,
+    pub data: Vec<T>,
     /// The shape; the product of its entries equals `data.len()`.
     pub shape: Vec<i64>,
 }
 
-impl HostTensor {
+impl<T: HostScalar> HostTensor<T> {
     /// Builds a host tensor, checking that the shape matches the data.
-    pub fn new(data: Vec<f64>, shape: Vec<i64>) -> Result<Self, RegisterError> {
+    pub fn new(data: Vec<T>, shape: Vec<i64>) -> Result<Self, RegisterError> {
         let numel: i64 = shape.iter().product();
         if numel < 0 || numel as usize != data.len() {
             return Err(RegisterError::Shape {
@@ -49,7 +59,7 @@ impl HostTensor {
     pub fn zeros(shape: &[i64]) -> Self {
         let numel: i64 = shape.iter().product();
         Self {
-            data: vec![0.0; numel.max(0) as usize],
+            data: vec![T::ZERO; numel.max(0) as usize],
             shape: shape.to_vec(),
         }
     }
@@ -60,10 +70,10 @@ impl HostTensor {
         let flat = tensor
             .detach()
             .to_device(tch::Device::Cpu)
-            .to_kind(Kind::Double)
+            .to_kind(T::KIND)
             .contiguous()
             .view([-1]);
-        let data = Vec::<f64>::try_from(&flat).map_err(RegisterError::torch("tensor to host"))?;
+        let data = Vec::<T>::try_from(&flat).map_err(RegisterError::torch("tensor to host"))?;
         Ok(Self { data, shape })
     }
 
@@ -76,21 +86,101 @@ impl HostTensor {
     }
 }
 
-/// A hand-written kernel with its vector-Jacobian product.
-pub trait BridgedOp {
+/// A hand-written kernel with its vector-Jacobian product, on host copies in `T`.
+pub trait BridgedOp<T: HostScalar = f64> {
     /// A short name for error messages.
     fn name(&self) -> &str;
 
     /// Runs the kernel on host inputs; may keep what the backward pass needs.
-    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, RegisterError>;
+    fn forward(&mut self, inputs: &[HostTensor<T>]) -> Result<Vec<HostTensor<T>>, RegisterError>;
 
     /// Given the gradient of the loss on each output (zeros where unused), returns the
     /// gradient on each input (same shapes as the inputs of [`BridgedOp::forward`]).
-    fn backward(&self, output_grads: &[HostTensor]) -> Result<Vec<HostTensor>, RegisterError>;
+    fn backward(&self, output_grads: &[HostTensor<T>])
+    -> Result<Vec<HostTensor<T>>, RegisterError>;
+}
+
+/// A recorded op with its host scalar erased: it copies tch tensors in and out itself.
+trait TapeOp {
+    fn name(&self) -> &str;
+
+    /// The op's forward pass; outputs of `like`'s kind and device, without grad.
+    fn forward_tensors(
+        &mut self,
+        inputs: &[&Tensor],
+        like: &Tensor,
+    ) -> Result<Vec<Tensor>, RegisterError>;
+
+    /// The op's VJP: one gradient per input, each of that input's shape, kind and device.
+    fn backward_tensors(
+        &self,
+        output_grads: &[&Tensor],
+        inputs: &[Tensor],
+    ) -> Result<Vec<Tensor>, RegisterError>;
+}
+
+struct Typed<T, O> {
+    op: Box<O>,
+    scalar: PhantomData<T>,
+}
+
+impl<T: HostScalar, O: BridgedOp<T>> TapeOp for Typed<T, O> {
+    fn name(&self) -> &str {
+        self.op.name()
+    }
+
+    fn forward_tensors(
+        &mut self,
+        inputs: &[&Tensor],
+        like: &Tensor,
+    ) -> Result<Vec<Tensor>, RegisterError> {
+        let host: Vec<HostTensor<T>> = inputs
+            .iter()
+            .map(|t| HostTensor::from_tensor(t))
+            .collect::<Result<_, _>>()?;
+        let outputs = self.op.forward(&host)?;
+        Ok(outputs.iter().map(|h| h.to_tensor(like)).collect())
+    }
+
+    fn backward_tensors(
+        &self,
+        output_grads: &[&Tensor],
+        inputs: &[Tensor],
+    ) -> Result<Vec<Tensor>, RegisterError> {
+        let host: Vec<HostTensor<T>> = output_grads
+            .iter()
+            .map(|t| HostTensor::from_tensor(t))
+            .collect::<Result<_, _>>()?;
+        let input_grads = self.op.backward(&host)?;
+        if input_grads.len() != inputs.len() {
+            return Err(RegisterError::Kernel {
+                op: self.name().to_string(),
+                reason: format!(
+                    "backward returned {} gradients for {} inputs",
+                    input_grads.len(),
+                    inputs.len()
+                ),
+            });
+        }
+        inputs
+            .iter()
+            .zip(&input_grads)
+            .map(|(input, grad)| {
+                if grad.shape != input.size() {
+                    return Err(RegisterError::Shape {
+                        what: format!("input gradient of {}", self.name()),
+                        expected: input.size(),
+                        got: grad.shape.clone(),
+                    });
+                }
+                Ok(grad.to_tensor(input))
+            })
+            .collect()
+    }
 }
 
 struct Record {
-    op: Box<dyn BridgedOp>,
+    op: Box<dyn TapeOp>,
     inputs: Vec<Tensor>,
     outputs: Vec<Tensor>,
 }
@@ -119,16 +209,15 @@ impl Tape {
 
     /// Runs `op` on `inputs` and records it. The outputs are new leaf tensors (of the
     /// first input's kind and device) that require grad when any input does.
-    pub fn apply(
+    pub fn apply<T: HostScalar, O: BridgedOp<T> + 'static>(
         &mut self,
-        mut op: Box<dyn BridgedOp>,
+        op: Box<O>,
         inputs: &[&Tensor],
     ) -> Result<Vec<Tensor>, RegisterError> {
-        let host: Vec<HostTensor> = inputs
-            .iter()
-            .map(|t| HostTensor::from_tensor(t))
-            .collect::<Result<_, _>>()?;
-        let host_outputs = op.forward(&host)?;
+        let mut op: Box<dyn TapeOp> = Box::new(Typed {
+            op,
+            scalar: PhantomData,
+        });
         let like = inputs
             .first()
             .copied()
@@ -137,9 +226,10 @@ impl Tape {
                 reason: "a bridged op needs at least one input".into(),
             })?;
         let needs_grad = inputs.iter().any(|t| t.requires_grad());
-        let outputs: Vec<Tensor> = host_outputs
-            .iter()
-            .map(|h| h.to_tensor(like).set_requires_grad(needs_grad))
+        let outputs: Vec<Tensor> = op
+            .forward_tensors(inputs, like)?
+            .into_iter()
+            .map(|t| t.set_requires_grad(needs_grad))
             .collect();
         if needs_grad {
             self.records.push(Record {
@@ -173,33 +263,15 @@ impl Tape {
         let mut surrogates: Vec<Tensor> = Vec::new();
         for (r, record) in self.records.iter().enumerate().rev() {
             let offset = first_leaf[r];
-            let output_grads: Vec<HostTensor> = (0..record.outputs.len())
-                .map(|k| HostTensor::from_tensor(&leaf_grads[offset + k]))
-                .collect::<Result<_, _>>()?;
-            let input_grads = record.op.backward(&output_grads)?;
-            if input_grads.len() != record.inputs.len() {
-                return Err(RegisterError::Kernel {
-                    op: record.op.name().to_string(),
-                    reason: format!(
-                        "backward returned {} gradients for {} inputs",
-                        input_grads.len(),
-                        record.inputs.len()
-                    ),
-                });
-            }
+            let output_grads: Vec<&Tensor> =
+                leaf_grads[offset..offset + record.outputs.len()].iter().collect();
+            let input_grads = record.op.backward_tensors(&output_grads, &record.inputs)?;
             let mut surrogate: Option<Tensor> = None;
             for (input, grad) in record.inputs.iter().zip(&input_grads) {
-                if grad.shape != input.size() {
-                    return Err(RegisterError::Shape {
-                        what: format!("input gradient of {}", record.op.name()),
-                        expected: input.size(),
-                        got: grad.shape.clone(),
-                    });
-                }
                 if !input.requires_grad() {
                     continue;
                 }
-                let term = (input * grad.to_tensor(input)).sum(Kind::Double);
+                let term = (input * grad).sum(Kind::Double);
                 surrogate = Some(match surrogate {
                     Some(s) => s + term,
                     None => term,

@@ -12,13 +12,13 @@ use anchorreg_matching::coherence::{
     CoherenceBlock, CoherenceCost, CoherenceInput, coherence_cost, coherence_vjp,
 };
 use anchorreg_matching::sinkhorn::{
-    BackwardOptions, PlanGradient, SinkhornOptions, SinkhornOutput, SinkhornProblem, sinkhorn,
-    sinkhorn_backward,
+    BackwardOptions, PlanGradient, SinkhornOptions, SinkhornOutput, SinkhornProblem,
+    SinkhornScalar, sinkhorn, sinkhorn_backward,
 };
 use nalgebra::{Matrix3, Point3, Vector3};
 
 use crate::RegisterError;
-use crate::bridge::{BridgedOp, HostTensor};
+use crate::bridge::{BridgedOp, HostScalar, HostTensor};
 
 fn points(t: &HostTensor, what: &str) -> Result<Vec<Point3<f64>>, RegisterError> {
     if t.shape.len() != 2 || t.shape[1] != 3 {
@@ -207,27 +207,40 @@ impl BridgedOp for RetractOp {
 /// `(scores [m, n], dustbin [])`, output the augmented plan `[m+1, n+1]`. The backward
 /// pass is the implicit-differentiation VJP at the fixed point, exact when the forward
 /// iterations converged.
-pub struct SinkhornOp {
+///
+/// `T` is the precision of the host copies and of the plan: `f64` by default; `f32` for
+/// the coarse plans, whose passes over a 4097 x 4097 kernel are bound by memory
+/// bandwidth (the backward solve accumulates in `f64` either way).
+pub struct SinkhornOp<T = f64> {
     options: SinkhornOptions,
-    saved: Option<SinkhornOutput<f64>>,
+    backward: BackwardOptions,
+    saved: Option<SinkhornOutput<T>>,
 }
 
-impl SinkhornOp {
-    /// A Sinkhorn op with the given stopping rule.
+impl SinkhornOp<f64> {
+    /// An `f64` Sinkhorn op with the given stopping rule and the default backward solve.
     pub fn new(options: SinkhornOptions) -> Self {
+        Self::with_backward(options, BackwardOptions::default())
+    }
+}
+
+impl<T> SinkhornOp<T> {
+    /// A Sinkhorn op with the given stopping rule and backward solve.
+    pub fn with_backward(options: SinkhornOptions, backward: BackwardOptions) -> Self {
         Self {
             options,
+            backward,
             saved: None,
         }
     }
 }
 
-impl BridgedOp for SinkhornOp {
+impl<T: HostScalar + SinkhornScalar> BridgedOp<T> for SinkhornOp<T> {
     fn name(&self) -> &str {
         "sinkhorn"
     }
 
-    fn forward(&mut self, inputs: &[HostTensor]) -> Result<Vec<HostTensor>, RegisterError> {
+    fn forward(&mut self, inputs: &[HostTensor<T>]) -> Result<Vec<HostTensor<T>>, RegisterError> {
         let scores = &inputs[0];
         if scores.shape.len() != 2 {
             return Err(RegisterError::Shape {
@@ -255,7 +268,10 @@ impl BridgedOp for SinkhornOp {
         Ok(vec![plan])
     }
 
-    fn backward(&self, output_grads: &[HostTensor]) -> Result<Vec<HostTensor>, RegisterError> {
+    fn backward(
+        &self,
+        output_grads: &[HostTensor<T>],
+    ) -> Result<Vec<HostTensor<T>>, RegisterError> {
         let forward = self.saved.as_ref().ok_or_else(|| RegisterError::Kernel {
             op: "sinkhorn".into(),
             reason: "backward before forward".into(),
@@ -263,7 +279,7 @@ impl BridgedOp for SinkhornOp {
         let grad = sinkhorn_backward(
             forward,
             PlanGradient::Augmented(&output_grads[0].data),
-            &BackwardOptions::default(),
+            &self.backward,
         )
         .map_err(RegisterError::matching("sinkhorn"))?;
         Ok(vec![

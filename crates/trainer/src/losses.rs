@@ -110,6 +110,9 @@ fn stochastic_cycle_loss_with_probes(
     let (m, n) = (s_ij.size()[0], s_ij.size()[1]);
     let probes = z_m.size()[1];
     let (c_m, c_n) = (2.0 / (probes * m) as f64, 2.0 / (probes * n) as f64);
+    if is_transpose_of(s_ji, s_ij) {
+        return tied_stochastic_cycle_loss(s_ij, z_m, z_n, c_m, c_n);
+    }
     let (value, g_ij, g_ji) = tch::no_grad(|| {
         // One contiguous copy each: the inner block of a plan is a strided view, and a
         // matrix product of a strided view copies it again every time.
@@ -143,6 +146,57 @@ fn stochastic_cycle_loss_with_probes(
         (value, g_ij, g_ji)
     });
     let surrogate = (s_ij * g_ij).sum(Kind::Double) + (s_ji * g_ji).sum(Kind::Double);
+    value + &surrogate - surrogate.detach()
+}
+
+/// Whether `b` is `a.transpose(0, 1)`: the same storage with the strides swapped.
+fn is_transpose_of(b: &Tensor, a: &Tensor) -> bool {
+    let (sa, sb) = (a.size(), b.size());
+    let (ta, tb) = (a.stride(), b.stride());
+    sa.len() == 2
+        && sb.len() == 2
+        && sa[0] == sb[1]
+        && sa[1] == sb[0]
+        && ta[0] == tb[1]
+        && ta[1] == tb[0]
+        && a.data_ptr() == b.data_ptr()
+}
+
+/// The stochastic loss when `S_ji = S_ij^T`, as the trainer calls it for the coarse plans
+/// of `i < j`: then `T3 = T1` and `T4 = T2` with the same probes, so the loss is
+/// `2 (T1 + T2)` and its gradient `2 (dT1/dA + dT2/dA)`, formed with half the passes over
+/// `A` of the general case.
+fn tied_stochastic_cycle_loss(
+    s_ij: &Tensor,
+    z_m: &Tensor,
+    z_n: &Tensor,
+    c_m: f64,
+    c_n: f64,
+) -> Tensor {
+    let probes = z_m.size()[1];
+    let (m, n) = (s_ij.size()[0], s_ij.size()[1]);
+    let (value, g_ij) = tch::no_grad(|| {
+        let a = s_ij.detach().contiguous();
+        let at = a.transpose(0, 1);
+        let at_zm = at.matmul(z_m);
+        let a_zn = a.matmul(z_n);
+        let r1 = a.matmul(&at_zm) - z_m;
+        let r2 = at.matmul(&a_zn) - z_n;
+        let mean_sq = |r: &Tensor, dim: i64| r.square().sum(Kind::Double) / (probes * dim) as f64;
+        let value = (mean_sq(&r1, m) + mean_sq(&r2, n)) * 2.0;
+        let left = Tensor::cat(
+            &[
+                &r1 * (2.0 * c_m),
+                z_m * (2.0 * c_m),
+                &a_zn * (2.0 * c_n),
+                a.matmul(&r2) * (2.0 * c_n),
+            ],
+            1,
+        );
+        let right = Tensor::cat(&[&at_zm, &at.matmul(&r1), &r2, z_n], 1);
+        (value, left.matmul(&right.transpose(0, 1)))
+    });
+    let surrogate = (s_ij * g_ij).sum(Kind::Double);
     value + &surrogate - surrogate.detach()
 }
 
@@ -273,6 +327,8 @@ mod tests {
             } else {
                 b_own.shallow_clone()
             };
+            // The tied inputs take the shortcut of `tied_stochastic_cycle_loss`.
+            assert_eq!(is_transpose_of(&b, &a), tied);
             // The probes are drawn once and passed to both: libtorch's generator is
             // shared with the tests running beside this one.
             let z_m = rademacher(m, 4, Kind::Double, Device::Cpu);

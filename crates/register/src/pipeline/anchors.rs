@@ -10,7 +10,7 @@ use anchorreg_geometry::{PinholeCamera, Se3};
 use anchorreg_matching::multimatch::{
     DensePairwise, MultiMatchOptions, Sparsify, multi_match_dense,
 };
-use anchorreg_matching::sinkhorn::SinkhornOptions;
+use anchorreg_matching::sinkhorn::{BackwardOptions, SinkhornOptions};
 use nalgebra::{Point2, Point3};
 use tch::{Kind, Tensor};
 
@@ -25,8 +25,14 @@ pub struct CoarseMatching {
     pub plans: Vec<(usize, usize, Tensor)>,
 }
 
+/// Relative residual of the conjugate-gradient solve in the coarse Sinkhorn's backward
+/// pass: about the rounding of the `f32` plan it is solved on (the default, `1e-10`, is
+/// for `f64` plans).
+pub const COARSE_BACKWARD_TOLERANCE: f64 = 1e-6;
+
 /// Coarse matching: scores `S_ij = <f_i, f_j> / tau` between the unit descriptors of the
-/// 1/4-resolution cells, Sinkhorn with the learned dustbin score.
+/// 1/4-resolution cells, Sinkhorn with the learned dustbin score, in `f32`: each of the
+/// plan's passes streams `(N_i + 1)(N_j + 1)` entries, 67 MB at 4096 cells a frame.
 pub fn coarse_matching(
     tape: &mut Tape,
     descriptors: &Tensor,
@@ -38,12 +44,20 @@ pub fn coarse_matching(
     let (v, d) = (size[0], size[1]);
     let flat = descriptors.view([v, d, -1]).transpose(1, 2); // [V, N, D]
     let options = SinkhornOptions::to_tolerance(1e-6, iterations);
+    // A backward residual below the f32 plan's own rounding buys nothing.
+    let backward = BackwardOptions {
+        tolerance: COARSE_BACKWARD_TOLERANCE,
+        ..BackwardOptions::default()
+    };
     let mut plans = Vec::new();
     for i in 0..v {
         for j in (i + 1)..v {
             let scores = flat.get(i).matmul(&flat.get(j).transpose(0, 1)) / temperature;
             let plan = tape
-                .apply(Box::new(SinkhornOp::new(options)), &[&scores, dustbin])?
+                .apply(
+                    Box::new(SinkhornOp::<f32>::with_backward(options, backward)),
+                    &[&scores, dustbin],
+                )?
                 .remove(0);
             plans.push((i as usize, j as usize, plan));
         }

@@ -440,3 +440,56 @@ fn sinkhorn_kabsch_retraction_sinkhorn_chain_matches_autograd() {
         }
     }
 }
+
+/// The coarse matching's op: host copies and plan in `f32`, backward solved to `1e-6`.
+/// Against the `f64` op on a 300 x 260 problem of descriptor-like scores, the plan and
+/// both gradients agree to `f32` precision, and the plan tensor keeps the input's kind.
+#[test]
+fn the_f32_sinkhorn_op_agrees_with_the_f64_op() {
+    use anchorreg::pipeline::anchors::COARSE_BACKWARD_TOLERANCE;
+    use anchorreg_matching::sinkhorn::BackwardOptions;
+
+    let (m, n) = (300, 260);
+    let upstream = seeded_normal(21, &[m + 1, n + 1]);
+    let run = |kind: Kind| {
+        let scores = (seeded_normal(20, &[m, n]) * 3.0)
+            .to_kind(kind)
+            .set_requires_grad(true);
+        let alpha = Tensor::from(0.5f64).to_kind(kind).set_requires_grad(true);
+        let options = SinkhornOptions::to_tolerance(1e-6, 30);
+        let mut tape = Tape::new();
+        let plan = if kind == Kind::Float {
+            let backward = BackwardOptions {
+                tolerance: COARSE_BACKWARD_TOLERANCE,
+                ..BackwardOptions::default()
+            };
+            tape.apply(
+                Box::new(SinkhornOp::<f32>::with_backward(options, backward)),
+                &[&scores, &alpha],
+            )
+        } else {
+            tape.apply(Box::new(SinkhornOp::new(options)), &[&scores, &alpha])
+        }
+        .unwrap()
+        .remove(0);
+        assert_eq!(plan.kind(), kind);
+        let loss = (&plan * upstream.to_kind(kind)).sum(Kind::Double);
+        let grads = tape.backward(&loss, &[scores, alpha]).unwrap();
+        (values(&plan), values(&grads[0]), values(&grads[1]))
+    };
+    let (plan32, scores32, alpha32) = run(Kind::Float);
+    let (plan64, scores64, alpha64) = run(Kind::Double);
+    let max_abs = |v: &[f64]| v.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+    for (got, want, what) in [
+        (&plan32, &plan64, "plan"),
+        (&scores32, &scores64, "score gradient"),
+    ] {
+        let scale = max_abs(want);
+        let diff = got
+            .iter()
+            .zip(want.iter())
+            .fold(0.0f64, |a, (g, w)| a.max((g - w).abs()));
+        assert!(diff <= 1e-4 * scale, "{what}: {diff} against {scale}");
+    }
+    assert_relative_eq!(alpha32[0], alpha64[0], max_relative = 1e-3);
+}
