@@ -263,8 +263,9 @@ impl Tape {
         let mut surrogates: Vec<Tensor> = Vec::new();
         for (r, record) in self.records.iter().enumerate().rev() {
             let offset = first_leaf[r];
-            let output_grads: Vec<&Tensor> =
-                leaf_grads[offset..offset + record.outputs.len()].iter().collect();
+            let output_grads: Vec<&Tensor> = leaf_grads[offset..offset + record.outputs.len()]
+                .iter()
+                .collect();
             let input_grads = record.op.backward_tensors(&output_grads, &record.inputs)?;
             let mut surrogate: Option<Tensor> = None;
             for (input, grad) in record.inputs.iter().zip(&input_grads) {

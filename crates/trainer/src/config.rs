@@ -185,6 +185,61 @@ pub struct PipelineConfig {
     /// the field was written before it existed and means `kabsch_retraction`.
     #[serde(default = "pose_update_before_the_field")]
     pub pose_update: PoseUpdateForm,
+    /// How anchors are selected, located and refined (`[pipeline.anchors]`). A
+    /// configuration without the table was written before it existed and means
+    /// [`AnchorConfig::before_the_field`], the form it trained with.
+    #[serde(default = "AnchorConfig::before_the_field")]
+    pub anchors: AnchorConfig,
+}
+
+/// The anchors of a clip (paper, Anchor Point Learning / Matching).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnchorConfig {
+    /// Views an anchor must be seen in with depth: 0 means every view of the clip (paper:
+    /// "visible in every view"); at least 2 either way.
+    pub min_views: usize,
+    /// Locate each anchor at the fine pixel of its coarse cell that its upsampled
+    /// descriptor matches best (paper: "up-sample the feature map and correspondences");
+    /// `false`: the cell's centre.
+    pub upsampled: bool,
+    /// Refine the poses of views `1..` together with the anchor locations by reprojection
+    /// error (bundle adjustment); `false`: the locations only, poses fixed.
+    pub refine_poses: bool,
+}
+
+impl AnchorConfig {
+    /// The CPU and real-video presets' anchors: seen in two views, at the cell centres,
+    /// locations and poses refined by reprojection error. Of the paper's three parts only
+    /// the pose refinement improved the validation poses measured with the others on
+    /// (docs/method.md, "Anchors as the paper").
+    pub fn measured() -> Self {
+        Self {
+            min_views: 2,
+            upsampled: false,
+            refine_poses: true,
+        }
+    }
+
+    /// The paper's anchors: visible in every view, located by upsampled matching,
+    /// locations and poses refined by reprojection error.
+    pub fn paper() -> Self {
+        Self {
+            min_views: 0,
+            upsampled: true,
+            refine_poses: true,
+        }
+    }
+
+    /// What a configuration without the table means: two views, cell centres, the
+    /// locations refined with the poses fixed.
+    pub fn before_the_field() -> Self {
+        Self {
+            min_views: 2,
+            upsampled: false,
+            refine_poses: false,
+        }
+    }
 }
 
 /// What a configuration without `pipeline.pose_update` means: the form it trained with.
@@ -303,6 +358,7 @@ impl TrainConfig {
                 cycle_probes: 0,
                 attention: AttentionKernel::Softmax,
                 pose_update: PoseUpdateForm::Paper,
+                anchors: AnchorConfig::paper(),
             },
             optim: OptimConfig {
                 learning_rate: 5e-4,
@@ -355,6 +411,7 @@ impl TrainConfig {
         config.pipeline.coarse_sinkhorn_iterations = 30;
         config.pipeline.fine_sinkhorn_iterations = 20;
         config.pipeline.cycle_probes = 8;
+        config.pipeline.anchors = AnchorConfig::measured();
         config.optim.steps = 1500;
         config.optim.validate_every = 100;
         config.optim.checkpoint_every = 100;

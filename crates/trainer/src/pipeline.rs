@@ -16,8 +16,8 @@ use crate::losses::{CycleEstimate, cycle_consistency_loss, sequence_weight};
 use anchorreg::bridge::Tape;
 use anchorreg::kernels::SyncStepOp;
 use anchorreg::pipeline::anchors::{
-    Anchors, coarse_matching, extract_anchors, inner as inner_block, poses_from_anchors,
-    refine_anchors,
+    AnchorSelection, Anchors, coarse_matching, extract_anchors, inner as inner_block,
+    poses_from_anchors, refine_anchors, refine_anchors_and_poses_of_clip,
 };
 use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg::pipeline::inner::{
@@ -99,6 +99,64 @@ pub struct StepOutput {
     pub skips: SkipCounts,
 }
 
+/// The paper's periodic re-optimization of the anchor locations by reprojection error,
+/// with the poses of views `1..` when `with_poses`. Returns the anchors left unrefined.
+fn refine_anchor_locations(
+    anchors: &mut Anchors,
+    clip: &PreparedClip,
+    poses_wc: &mut [Se3],
+    with_poses: bool,
+) -> usize {
+    if with_poses {
+        refine_anchors_and_poses_of_clip(anchors, &clip.half, poses_wc).0
+    } else {
+        refine_anchors(anchors, &clip.half, poses_wc)
+    }
+}
+
+/// The fine descriptors `Z` at the window pixels: the anchor-aware attention (with the
+/// distance embedding measured against the anchors' current 3D points, when the network
+/// uses it) and the fine head, gathered once for every window of the pass.
+fn fine_window_descriptors(
+    net: &FeatureNetwork,
+    features: &Tensor,
+    anchors: &Anchors,
+    clip: &PreparedClip,
+    window_pixels: &[Vec<i64>],
+) -> Result<WindowDescriptors, TrainerError> {
+    let views = clip.views();
+    let fine = if net.attention().uses_distance_embedding() {
+        // The distance embedding measures each pixel against its frame's anchors.
+        let k = anchors.len() as i64;
+        let mut points = vec![0f32; views * anchors.len() * 3];
+        let mut valid = vec![false; views * anchors.len()];
+        for a in 0..anchors.len() {
+            for v in 0..views {
+                if let Some(p) = anchors.points[a][v] {
+                    points[(v * anchors.len() + a) * 3..(v * anchors.len() + a) * 3 + 3]
+                        .copy_from_slice(&p.map(|c| c as f32));
+                    valid[v * anchors.len() + a] = true;
+                }
+            }
+        }
+        let anchor_points = Tensor::from_slice(&points).view([views as i64, k, 3]);
+        let anchor_valid = Tensor::from_slice(&valid).view([views as i64, k]);
+        let geometry = anchorreg_network::AnchorGeometry {
+            points: &clip.half_points,
+            point_valid: Some(&clip.half_valid),
+            anchors: &anchor_points,
+            anchor_valid: Some(&anchor_valid),
+        };
+        refine(net, features, Some(&geometry), clip, window_pixels)?
+    } else {
+        refine(net, features, None, clip, window_pixels)?
+    };
+    Ok(WindowDescriptors::gather(
+        &net.fine_descriptors(&fine)?,
+        window_pixels,
+    ))
+}
+
 fn relative_from_absolute(poses_wc: &[Se3]) -> Vec<(usize, usize, Se3)> {
     let mut out = Vec::new();
     for i in 0..poses_wc.len() {
@@ -153,19 +211,21 @@ pub fn forward(
     times.coarse_matching += clock.elapsed().as_secs_f64();
 
     let clock = Instant::now();
-    let mut anchors: Anchors = extract_anchors(
-        &coarse,
-        clip,
-        pipe.universe_size,
-        pipe.max_anchors,
-        config.optim.seed ^ step as u64,
-    )?;
+    let selection = AnchorSelection {
+        universe: pipe.universe_size,
+        max_anchors: pipe.max_anchors,
+        min_views: pipe.anchors.min_views,
+        upsampled: pipe.anchors.upsampled,
+        seed: config.optim.seed ^ step as u64,
+    };
+    let mut anchors: Anchors = extract_anchors(&coarse, clip, &descriptors, &selection)?;
     let mut skips = SkipCounts::default();
     let initial = poses_from_anchors(&anchors, views);
     skips.anchor_pairs = initial.pairs_skipped;
     skips.anchor_sync = usize::from(!initial.synchronized);
     let mut poses_wc = initial.poses_wc;
-    skips.anchors_unrefined += refine_anchors(&mut anchors, &clip.half, &poses_wc);
+    skips.anchors_unrefined +=
+        refine_anchor_locations(&mut anchors, clip, &mut poses_wc, pipe.anchors.refine_poses);
     times.multi_matching += clock.elapsed().as_secs_f64();
 
     let cycle_value = cycle.double_value(&[]);
@@ -177,40 +237,8 @@ pub fn forward(
     if !warming_up && !anchors.is_empty() {
         let clock = Instant::now();
         let window_pixels = window_pixel_union(&anchors, &clip.half, pipe.window);
-        let fine = if net.attention().uses_distance_embedding() {
-            // The distance embedding measures each pixel against its frame's anchors.
-            let k = anchors.len() as i64;
-            let mut points = vec![0f32; views * anchors.len() * 3];
-            let mut valid = vec![false; views * anchors.len()];
-            for a in 0..anchors.len() {
-                for v in 0..views {
-                    if let Some(p) = anchors.points[a][v] {
-                        points[(v * anchors.len() + a) * 3..(v * anchors.len() + a) * 3 + 3]
-                            .copy_from_slice(&p.map(|c| c as f32));
-                        valid[v * anchors.len() + a] = true;
-                    }
-                }
-            }
-            let anchor_points = Tensor::from_slice(&points).view([views as i64, k, 3]);
-            let anchor_valid = Tensor::from_slice(&valid).view([views as i64, k]);
-            let geometry = anchorreg_network::AnchorGeometry {
-                points: &clip.half_points,
-                point_valid: Some(&clip.half_valid),
-                anchors: &anchor_points,
-                anchor_valid: Some(&anchor_valid),
-            };
-            refine(
-                net,
-                &backbone.features,
-                Some(&geometry),
-                clip,
-                &window_pixels,
-            )?
-        } else {
-            refine(net, &backbone.features, None, clip, &window_pixels)?
-        };
-        let fine_descriptors =
-            WindowDescriptors::gather(&net.fine_descriptors(&fine)?, &window_pixels);
+        let mut fine_descriptors =
+            fine_window_descriptors(net, &backbone.features, &anchors, clip, &window_pixels)?;
         times.fine_matching += clock.elapsed().as_secs_f64();
         let settings = PixelSettings {
             temperature: &temperature,
@@ -233,7 +261,20 @@ pub fn forward(
         for outer in 0..pipe.outer_iterations {
             if outer > 0 {
                 let clock = Instant::now();
-                skips.anchors_unrefined += refine_anchors(&mut anchors, &clip.half, &poses_wc);
+                skips.anchors_unrefined += refine_anchor_locations(
+                    &mut anchors,
+                    clip,
+                    &mut poses_wc,
+                    pipe.anchors.refine_poses,
+                );
+                // The distance embedding follows the re-optimized anchor locations.
+                fine_descriptors = fine_window_descriptors(
+                    net,
+                    &backbone.features,
+                    &anchors,
+                    clip,
+                    &window_pixels,
+                )?;
                 times.multi_matching += clock.elapsed().as_secs_f64();
             }
             let mut hidden: Vec<Tensor> = pairs.iter().map(|_| gru.initial_hidden(1)).collect();

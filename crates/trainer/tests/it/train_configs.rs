@@ -39,3 +39,25 @@ fn configs_real_toml_keeps_its_validation_frames_out_of_training() {
         }
     }
 }
+
+#[test]
+fn a_configuration_without_the_anchor_table_means_the_anchors_it_trained_with() {
+    use anchorreg_trainer::config::AnchorConfig;
+    let text = std::fs::read_to_string(config_file("cpu.toml")).unwrap();
+    let start = text
+        .find("[pipeline.anchors]")
+        .expect("cpu.toml has the table");
+    let end = text[start..]
+        .find("\n[")
+        .map_or(text.len(), |k| start + k + 1);
+    let without: TrainConfig =
+        toml::from_str(&format!("{}{}", &text[..start], &text[end..])).unwrap();
+    assert_eq!(without.pipeline.anchors, AnchorConfig::before_the_field());
+    assert_eq!(
+        TrainConfig::cpu().pipeline.anchors,
+        AnchorConfig::measured()
+    );
+    assert_eq!(TrainConfig::paper().pipeline.anchors, AnchorConfig::paper());
+    let real = TrainConfig::from_toml_file(&config_file("real.toml")).unwrap();
+    assert_eq!(real.pipeline.anchors, AnchorConfig::measured());
+}
