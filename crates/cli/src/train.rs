@@ -1,7 +1,7 @@
 //! `anchorreg train`: trains the paper's method.
 //!
 //! ```text
-//! anchorreg train --config FILE --out RUN_DIR [--resume] [--steps N]
+//! anchorreg train --config FILE --out RUN_DIR [--resume [--amend-pipeline]] [--steps N]
 //!                 [--validation-clips K] [--device cpu|auto|cuda[:N]] [--no-progress]
 //! anchorreg train --config FILE --bench-steps N
 //! ```
@@ -33,6 +33,10 @@ pub struct Args {
     /// Continue from the run directory's latest checkpoint.
     #[arg(long)]
     resume: bool,
+    /// With --resume: go on with a `[pipeline]` table that differs from the checkpoint's
+    /// (recorded in the run's `amendments.jsonl`); every other field must still match.
+    #[arg(long, requires = "resume")]
+    amend_pipeline: bool,
     /// Train until this many steps are done in total (default: optim.steps).
     #[arg(long)]
     steps: Option<usize>,
@@ -170,6 +174,7 @@ pub fn run(args: Args) -> Result<()> {
         steps: args.steps,
         validation_clips: args.validation_clips,
         device,
+        amend_pipeline: args.amend_pipeline,
     };
     let bar = crate::progress::Bar::new(!args.no_progress);
     let summary = run_with_progress(&config, &out, &options, &bar)

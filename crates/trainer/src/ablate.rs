@@ -517,6 +517,7 @@ fn train_variant(
             steps: Some(config.optim.steps),
             validation_clips: 0,
             device,
+            amend_pipeline: false,
         };
         let summary = run(config, run_dir, &options)?;
         if summary.stopped {

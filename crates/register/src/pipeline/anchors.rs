@@ -186,7 +186,7 @@ pub fn extract_anchors(
         n => n.min(views),
     }
     .max(2);
-    let mut candidates: Vec<(Vec<Option<Point2<f64>>>, Vec<Option<[f64; 3]>>)> = Vec::new();
+    let mut candidates: Vec<Locations> = Vec::new();
     for member in members {
         // Only cells with valid depth count as observations.
         let cells: Vec<Option<usize>> = member

@@ -35,6 +35,21 @@ use anchorreg::pipeline::clip::PreparedClip;
 /// The name of the stop file in a run directory.
 pub const STOP_FILE: &str = "STOP";
 
+/// The run directory's record of `[pipeline]` changes made on resuming
+/// ([`TrainRunOptions::amend_pipeline`]), one JSON line each.
+pub const AMENDMENTS_FILE: &str = "amendments.jsonl";
+
+/// One line of [`AMENDMENTS_FILE`]: from `step` on, the run trains with `after`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Amendment {
+    /// The first step trained with the new table.
+    pub step: usize,
+    /// The checkpoint's table.
+    pub before: crate::config::PipelineConfig,
+    /// The table the run goes on with.
+    pub after: crate::config::PipelineConfig,
+}
+
 /// How a run is carried out (beside the configuration).
 #[derive(Debug, Clone)]
 pub struct TrainRunOptions {
@@ -46,6 +61,9 @@ pub struct TrainRunOptions {
     pub validation_clips: usize,
     /// Where the network lives.
     pub device: Device,
+    /// With `resume`: accept a `[pipeline]` table that differs from the checkpoint's; the
+    /// change is appended to the run's `amendments.jsonl` with the step it starts at.
+    pub amend_pipeline: bool,
 }
 
 impl Default for TrainRunOptions {
@@ -55,6 +73,7 @@ impl Default for TrainRunOptions {
             steps: None,
             validation_clips: 8,
             device: Device::Cpu,
+            amend_pipeline: false,
         }
     }
 }
@@ -116,7 +135,24 @@ pub fn run_with_progress(
     std::fs::create_dir_all(run_dir).map_err(io(run_dir))?;
     let latest = checkpoint::latest(run_dir)?;
     let mut trainer = match (options.resume, latest) {
-        (true, Some(dir)) => Trainer::from_checkpoint(&dir, config, options.device)?,
+        (true, Some(dir)) => {
+            let trainer = Trainer::from_checkpoint_amended(
+                &dir,
+                config,
+                options.device,
+                options.amend_pipeline,
+            )?;
+            let before = checkpoint::read_state(&dir)?.config.pipeline;
+            if before != config.pipeline {
+                let mut log = JsonLines::open(&run_dir.join(AMENDMENTS_FILE), trainer.step() + 1)?;
+                log.write(&Amendment {
+                    step: trainer.step(),
+                    before,
+                    after: config.pipeline.clone(),
+                })?;
+            }
+            trainer
+        }
         (true, None) => {
             return Err(TrainerError::Config {
                 reason: format!("--resume: {} holds no checkpoint", run_dir.display()),

@@ -124,9 +124,25 @@ impl Trainer {
         config: &TrainConfig,
         device: Device,
     ) -> Result<Self, TrainerError> {
+        Self::from_checkpoint_amended(dir, config, device, false)
+    }
+
+    /// As [`Self::from_checkpoint`]; with `amend_pipeline`, `config.pipeline` may also
+    /// differ from the checkpoint's (the method's iteration counts, anchors, kernels: none
+    /// of them shapes a parameter or the optimizer state), so a run can go on with a
+    /// changed method. The data, network, components and optimizer must still match.
+    pub fn from_checkpoint_amended(
+        dir: &Path,
+        config: &TrainConfig,
+        device: Device,
+        amend_pipeline: bool,
+    ) -> Result<Self, TrainerError> {
         let stored = checkpoint::read_state(dir)?;
         let mut expected = stored.config.clone();
         expected.optim.steps = config.optim.steps;
+        if amend_pipeline {
+            expected.pipeline = config.pipeline.clone();
+        }
         if &expected != config {
             let a = toml::Value::try_from(&expected).ok();
             let b = toml::Value::try_from(config).ok();

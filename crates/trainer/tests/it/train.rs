@@ -216,6 +216,65 @@ mod resume {
         assert!(Trainer::from_checkpoint(&saved, &other, Device::Cpu).is_ok());
         std::fs::remove_dir_all(&dir).unwrap();
     }
+
+    #[test]
+    fn an_amended_resume_goes_on_with_a_new_pipeline_table_and_records_it() {
+        use anchorreg_trainer::train::run::{AMENDMENTS_FILE, Amendment};
+        let _generator = lock_generator();
+        let dir = scratch("amend");
+        let config = tiny_config();
+        let options = TrainRunOptions {
+            steps: Some(1),
+            validation_clips: 0,
+            ..TrainRunOptions::default()
+        };
+        run(&config, &dir, &options).unwrap();
+        let mut amended = config.clone();
+        amended.pipeline.anchors.refine_poses = !config.pipeline.anchors.refine_poses;
+        let resume = TrainRunOptions {
+            resume: true,
+            steps: Some(2),
+            ..options
+        };
+        // Without the flag the change is refused, naming the field.
+        let err = run(&amended, &dir, &resume).unwrap_err().to_string();
+        assert!(err.contains("pipeline.anchors.refine_poses"), "{err}");
+        let summary = run(
+            &amended,
+            &dir,
+            &TrainRunOptions {
+                amend_pipeline: true,
+                ..resume.clone()
+            },
+        )
+        .unwrap();
+        assert_eq!((summary.start_step, summary.end_step), (1, 2));
+        let lines = std::fs::read_to_string(dir.join(AMENDMENTS_FILE)).unwrap();
+        let records: Vec<Amendment> = lines
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(records.len(), 1);
+        assert_eq!(records[0].step, 1);
+        assert_eq!(records[0].before, config.pipeline);
+        assert_eq!(records[0].after, amended.pipeline);
+        // The flag does not let anything outside `[pipeline]` change.
+        let mut other = amended.clone();
+        other.optim.learning_rate *= 2.0;
+        let err = run(
+            &other,
+            &dir,
+            &TrainRunOptions {
+                amend_pipeline: true,
+                steps: Some(3),
+                ..resume
+            },
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("optim.learning_rate"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
 
 mod non_finite {
