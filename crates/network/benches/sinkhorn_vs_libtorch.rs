@@ -15,7 +15,15 @@
 //! converges in far fewer on these matrices, so its gradient is the same) and the table
 //! also shows the time and memory extrapolated linearly to 100 iterations.
 //!
-//! Sizes: `SINKHORN_VS_TORCH_SIZES` (comma-separated, default `1024,4096`).
+//! Beside them, per size and precision, the forward's cost per iteration against the
+//! memory-bandwidth bound: the fastest streaming read of an `(n+1)^2` buffer of that
+//! precision on the same threads (one exp-domain iteration is one such read), ours as
+//! `(t(100) - t(1)) / 99`, and the Python peers of `data-scripts/bench/run.sh`: PyTorch
+//! (the same libtorch) running the same `log_optimal_transport`, and POT's exp-domain
+//! `ot.sinkhorn` (numpy, f64, no slack: a different, smaller problem, for scale).
+//!
+//! Sizes: `SINKHORN_VS_TORCH_SIZES` (comma-separated, default `1024,4096`);
+//! `SINKHORN_VS_TORCH_PASSES=fwd` skips the backward rows.
 
 use std::io::Write;
 use std::process::Command;
@@ -153,6 +161,16 @@ fn tensor_to_f64(t: &Tensor) -> Vec<f64> {
 /// One measurement in this (child) process; prints `RESULT ...` and writes the result.
 fn child(args: &[String]) {
     let (side, pass, n, dtype) = (&args[0], &args[1], args[2].parse().unwrap(), &args[3]);
+    if side == "stream" {
+        let reps: usize = args[5].parse().unwrap();
+        let best = match dtype.as_str() {
+            "f64" => stream_read::<f64>(n, reps),
+            _ => stream_read::<f32>(n, reps),
+        };
+        write_f64(&args[6], &[]);
+        println!("RESULT time_s={best} fwd_time_s={best} hwm_kb=0 base_kb=0 start_kb=0");
+        return;
+    }
     let iters: usize = args[4].parse().unwrap();
     let reps: usize = args[5].parse().unwrap();
     let out_path = &args[6];
@@ -173,6 +191,75 @@ fn child(args: &[String]) {
     println!(
         "RESULT time_s={best} fwd_time_s={fwd_time} hwm_kb={hwm} base_kb={base} start_kb={start}"
     );
+}
+
+/// The fastest of `reps` streaming reads (a sum, split over the rayon threads) of an
+/// `(n+1)^2` buffer of `T`: what one pass of an exp-domain iteration must at least cost.
+fn stream_read<T: SinkhornScalar>(n: usize, reps: usize) -> f64 {
+    use rayon::prelude::*;
+    let len = (n + 1) * (n + 1);
+    let buffer: Vec<T> = (0..len).map(|k| T::from_f64((k % 7) as f64)).collect();
+    let mut best = f64::MAX;
+    let mut checksum = 0.0;
+    for _ in 0..reps {
+        let t = Instant::now();
+        let total: f64 = buffer
+            .par_chunks(1 << 16)
+            .map(|c| {
+                // Eight independent lanes so the adds do not serialize on one register.
+                let mut acc = [T::from_f64(0.0); 8];
+                let (body, rest) = c.as_chunks::<8>();
+                for chunk in body {
+                    for (a, x) in acc.iter_mut().zip(chunk) {
+                        *a += *x;
+                    }
+                }
+                let tail: f64 = rest.iter().map(|x| x.to_f64()).sum();
+                acc.iter().map(|a| a.to_f64()).sum::<f64>() + tail
+            })
+            .sum();
+        best = best.min(t.elapsed().as_secs_f64());
+        checksum += total;
+    }
+    std::hint::black_box(checksum);
+    best
+}
+
+/// Runs `data-scripts/bench/run.sh ARGS` (PyTorch or POT on `scores_path`) and returns its
+/// best time, or `None` (with the reason printed) when the peer cannot run here.
+fn python_peer(args: &[String]) -> Option<f64> {
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../data-scripts/bench/run.sh"
+    );
+    let out = match Command::new(script)
+        .args(args)
+        .env("OMP_NUM_THREADS", THREADS.to_string())
+        .output()
+    {
+        Ok(out) => out,
+        Err(e) => {
+            println!("# peer {} not run: {e}", args[0]);
+            return None;
+        }
+    };
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let time = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("RESULT time_s="))
+        .and_then(|v| v.trim().parse().ok());
+    if time.is_none() {
+        println!(
+            "# peer {} failed ({}): {}",
+            args[0],
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        );
+    }
+    time
 }
 
 fn ours<T: SinkhornScalar>(
@@ -379,6 +466,67 @@ fn verdict(err: f64, tol: f64) -> &'static str {
     if err <= tol { "ok" } else { "ABOVE TOLERANCE" }
 }
 
+/// The forward per iteration against the bandwidth bound, and the Python peers on the
+/// same scores, for one size and precision (`fo`, `ft`: ours and tch at 100 iterations).
+fn per_iteration_report(n: usize, dtype: &str, fo: &Measured, ft: &Measured) {
+    let bytes = if dtype == "f64" { 8.0 } else { 4.0 };
+    let stream = run_child("stream", "fwd", n, dtype, 1, 5);
+    let one = run_child("ours", "fwd", n, dtype, 1, if n >= 4096 { 3 } else { 5 });
+    let ours_iter = (fo.time_s - one.time_s) / (ITERATIONS - 1) as f64;
+    let gbps = ((n + 1) * (n + 1)) as f64 * bytes / stream.time_s / 1e9;
+    println!(
+        "n={n} {dtype} per iteration: bandwidth bound {:.2} ms ({gbps:.1} GB/s streaming read), \
+         ours {:.2} ms ({:.2}x the bound; set-up and first iteration {:.3} s), \
+         libtorch (tch) {:.1} ms",
+        stream.time_s * 1e3,
+        ours_iter * 1e3,
+        ours_iter / stream.time_s,
+        one.time_s,
+        ft.time_s / ITERATIONS as f64 * 1e3,
+    );
+    let path = std::env::temp_dir().join(format!("sinkhorn_peers_{}_{n}.bin", std::process::id()));
+    let path_s = path.to_string_lossy().to_string();
+    write_f64(&path_s, &scores(n));
+    let plan_path = format!("{path_s}.plan");
+    let reps = if n >= 4096 { "1" } else { "3" };
+    let iters = ITERATIONS.to_string();
+    let n_s = n.to_string();
+    let torch_args: Vec<String> = ["torch", &path_s, &n_s, dtype, &iters, reps, &plan_path]
+        .iter()
+        .map(|a| a.to_string())
+        .collect();
+    if let Some(py) = python_peer(&torch_args) {
+        let agreement = std::fs::read(&plan_path)
+            .ok()
+            .map(|_| rel_frobenius(&read_f64(&plan_path), &ft.result));
+        println!(
+            "n={n} {dtype} PyTorch (Python, same libtorch, same code): {py:.3} s for {ITERATIONS} \
+             iterations; tch / PyTorch {:.2}x; ours {:.1}x faster than PyTorch{}",
+            ft.time_s / py,
+            py / fo.time_s,
+            agreement.map_or(String::new(), |d| format!(
+                "; plan vs tch rel. diff {d:.1e}"
+            )),
+        );
+    }
+    if dtype == "f64" {
+        let pot_args: Vec<String> = ["pot", &path_s, &n_s, &iters, reps, &plan_path]
+            .iter()
+            .map(|a| a.to_string())
+            .collect();
+        if let Some(pot) = python_peer(&pot_args) {
+            println!(
+                "n={n} POT ot.sinkhorn (exp-domain, f64, no slack, numpy): {pot:.3} s for \
+                 {ITERATIONS} iterations = {:.2} ms per iteration; ours (f64, with slack) {:.2} ms",
+                pot / ITERATIONS as f64 * 1e3,
+                ours_iter * 1e3,
+            );
+        }
+    }
+    let _ = std::fs::remove_file(&path);
+    let _ = std::fs::remove_file(&plan_path);
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if let Some(pos) = args.iter().position(|a| a == "--child") {
@@ -390,6 +538,7 @@ fn main() {
         .split(',')
         .filter_map(|s| s.trim().parse().ok())
         .collect();
+    let backward = std::env::var("SINKHORN_VS_TORCH_PASSES").map_or(true, |p| p != "fwd");
     println!("# Sinkhorn with slack: anchorreg-matching vs libtorch ({THREADS} threads each)");
     println!("# {ITERATIONS} iterations; times are the best of the repetitions");
     for &n in &sizes {
@@ -412,7 +561,12 @@ fn main() {
                 memory_report(&fo, ft.hwm_mb, ft.start_mb, ft.base_mb),
                 verdict(fe, tol),
             );
+            per_iteration_report(n, dtype, &fo, &ft);
             drop((fo, ft));
+            if !backward {
+                let _ = std::io::stdout().flush();
+                continue;
+            }
             // Autograd keeps ~2 (n+1)^2 tensors per iteration: cap its iterations by memory.
             let per_iter_mb = 2.2 * ((n + 1) * (n + 1)) as f64 * bytes / (1024.0 * 1024.0);
             let budget_mb = mem_available_kb() as f64 / 1024.0 / 3.0;
