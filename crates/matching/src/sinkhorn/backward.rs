@@ -42,7 +42,7 @@ use faer::{Mat, Side};
 use rayon::prelude::*;
 
 use super::SinkhornOutput;
-use super::scalar::{SinkhornScalar, dispatch};
+use super::scalar::{SinkhornScalar, dispatch, simd_kernel};
 use crate::error::MatchingError;
 
 /// The incoming gradient, on the plan or on its logarithm.
@@ -479,14 +479,8 @@ fn schur_apply<T: SinkhornScalar>(
 ) {
     let (c, rpc) = (lay.c, lay.rows_per_chunk);
     let pass = |(ch, pc): (usize, &mut [f64])| {
-        dispatch(|| {
-            pc.fill(0.0);
-            for i in (ch * rpc)..((ch + 1) * rpc).min(lay.r) {
-                let prow = &plan[i * c..(i + 1) * c];
-                let t = dot_mixed(prow, y) / rows[i];
-                axpy_mixed(t, prow, pc);
-            }
-        })
+        let end = ((ch + 1) * rpc).min(lay.r);
+        schur_rows(plan, rows, y, ch * rpc, end, c, pc);
     };
     if lay.chunks > 1 {
         partials.par_chunks_mut(c).enumerate().for_each(pass);
@@ -502,6 +496,27 @@ fn schur_apply<T: SinkhornScalar>(
         }
     }
     out[drop] = 0.0;
+}
+
+simd_kernel! {
+    /// Rows `start..end` of the Schur product's `P^T diag(1/r) P y`: each row's
+    /// `t_i = P_i . y / r_i` and `t_i P_i` accumulated into the chunk's partial `pc`.
+    fn schur_rows<T: SinkhornScalar>(
+        plan: &[T],
+        rows: &[f64],
+        y: &[f64],
+        start: usize,
+        end: usize,
+        c: usize,
+        pc: &mut [f64],
+    ) -> () {
+        pc.fill(0.0);
+        for i in start..end {
+            let prow = &plan[i * c..(i + 1) * c];
+            let t = dot_mixed(prow, y) / rows[i];
+            axpy_mixed(t, prow, pc);
+        }
+    }
 }
 
 fn norm(x: &[f64]) -> f64 {

@@ -33,12 +33,179 @@
 
 use rayon::prelude::*;
 
-use super::scalar::{SinkhornScalar, add_assign, axpy, dispatch, dot, max_of, min_of, sum_of};
+use super::scalar::{SinkhornScalar, add_assign, axpy, dot, max_of, min_of, simd_kernel, sum_of};
 use super::{
     Checked, SinkhornOptions, SinkhornOutput, SinkhornProblem, check, check_output,
     marginal_violation,
 };
 use crate::error::MatchingError;
+
+/// Where a pass over a chunk of rows reads its scores: the score matrix, the dustbin row,
+/// the shape, and the chunk's first row.
+struct RowsOf<'s, T> {
+    scores: &'s [T],
+    dustbin_row: &'s [T],
+    m: usize,
+    n: usize,
+    c: usize,
+    first: usize,
+}
+
+simd_kernel! {
+    /// The log step's row pass over a chunk: with row `i` of the kernel as scratch,
+    /// `F_i = log a_i - logsumexp_j (S_ij + G_j)`, leaving
+    /// `K'_ij = exp(S_ij + G_j - max_j (S_ij + G_j))` in the row and
+    /// `(a_i / sum_j K'_ij, min_j K'_ij)` in `rc`.
+    fn log_rows<T: SinkhornScalar>(
+        rows: &RowsOf<'_, T>,
+        kc: &mut [T],
+        fc: &mut [T],
+        rc: &mut [(T, T)],
+        big_g: &[T],
+        alpha: T,
+        log_a: &[T],
+        a: &[T],
+    ) -> () {
+        let (m, n, c) = (rows.m, rows.n, rows.c);
+        for (di, ((krow, fi), ri)) in kc
+            .chunks_mut(c)
+            .zip(fc.iter_mut())
+            .zip(rc.iter_mut())
+            .enumerate()
+        {
+            let i = rows.first + di;
+            let s = score_row(rows.scores, rows.dustbin_row, m, n, i);
+            for ((kj, sj), gj) in krow.iter_mut().zip(s).zip(big_g) {
+                *kj = *sj + *gj;
+            }
+            krow[n] = alpha + big_g[n];
+            let mx = max_of(krow);
+            for kj in krow.iter_mut() {
+                *kj = *kj - mx;
+            }
+            T::exp_in_place(krow);
+            let sum = sum_of(krow);
+            *fi = log_a[i] - mx - sum.ln();
+            *ri = (a[i] / sum, min_of(krow));
+        }
+    }
+}
+
+simd_kernel! {
+    /// Column maxima `max_i (S_ij + F_i)` over rows `rows.first..end` into `pc`.
+    fn column_max_rows<T: SinkhornScalar>(
+        rows: &RowsOf<'_, T>,
+        end: usize,
+        big_f: &[T],
+        alpha: T,
+        pc: &mut [T],
+    ) -> () {
+        let (m, n) = (rows.m, rows.n);
+        pc.fill(T::NEG_INFINITY);
+        for i in rows.first..end {
+            let s = score_row(rows.scores, rows.dustbin_row, m, n, i);
+            let fi = big_f[i];
+            for (pj, sj) in pc.iter_mut().zip(s) {
+                let x = *sj + fi;
+                *pj = if x > *pj { x } else { *pj };
+            }
+            let x = alpha + fi;
+            pc[n] = if x > pc[n] { x } else { pc[n] };
+        }
+    }
+}
+
+simd_kernel! {
+    /// The log step's kernel rebuild over a chunk: `K_ij = exp(S_ij + F_i - c_j)`, or, with
+    /// `by_scaling = (row factors, column factors)`, the row pass's kernel rescaled by
+    /// them; the column sums accumulated into `pc`.
+    fn rebuild_rows<T: SinkhornScalar>(
+        rows: &RowsOf<'_, T>,
+        kc: &mut [T],
+        pc: &mut [T],
+        by_scaling: Option<(&[(T, T)], &[T])>,
+        big_f: &[T],
+        cm: &[T],
+        alpha: T,
+    ) -> () {
+        let (m, n, c) = (rows.m, rows.n, rows.c);
+        pc.fill(T::ZERO);
+        for (di, krow) in kc.chunks_mut(c).enumerate() {
+            let i = rows.first + di;
+            if let Some((row_scale, col_scale)) = by_scaling {
+                let ai = row_scale[i].0;
+                for (kj, sj) in krow.iter_mut().zip(col_scale) {
+                    *kj = *kj * ai * *sj;
+                }
+            } else {
+                let s = score_row(rows.scores, rows.dustbin_row, m, n, i);
+                let fi = big_f[i];
+                for ((kj, sj), cj) in krow.iter_mut().zip(s).zip(cm) {
+                    *kj = *sj + fi - *cj;
+                }
+                krow[n] = alpha + fi - cm[n];
+                T::exp_in_place(krow);
+            }
+            add_assign(krow, pc);
+        }
+    }
+}
+
+simd_kernel! {
+    /// The plan's rows of a chunk in place, `P_ij = u_i K_ij v_j`, with their sums into
+    /// `rc` and the column sums accumulated into `pc`.
+    fn finish_rows<T: SinkhornScalar>(
+        kc: &mut [T],
+        rc: &mut [T],
+        pc: &mut [T],
+        u: &[T],
+        v: &[T],
+        c: usize,
+    ) -> () {
+        pc.fill(T::ZERO);
+        for (di, (krow, ri)) in kc.chunks_mut(c).zip(rc.iter_mut()).enumerate() {
+            let ui = u[di];
+            for (kj, vj) in krow.iter_mut().zip(v) {
+                *kj = ui * *kj * *vj;
+            }
+            *ri = sum_of(krow);
+            add_assign(krow, pc);
+        }
+    }
+}
+
+simd_kernel! {
+    /// One exp-domain iteration over a chunk of kernel rows `kc` (rows of `c` entries): for
+    /// each row `i`, `s = K_i . v`, the new scaling `u_i = a_i / s` into `unc`, and
+    /// `u_i K_i` accumulated into the chunk's column partial sums `pc`. Returns the chunk's
+    /// largest relative row-marginal error of the current iterate and whether any scaling
+    /// left `bounds` or any row sum underflowed.
+    fn exp_iteration_rows<T: SinkhornScalar>(
+        kc: &[T],
+        uc: &[T],
+        unc: &mut [T],
+        pc: &mut [T],
+        v: &[T],
+        a: &[T],
+        c: usize,
+        bounds: (T, T),
+    ) -> Stat {
+        let (lo, hi) = bounds;
+        pc.fill(T::ZERO);
+        let mut stat = Stat::default();
+        for (i, ((krow, ui), uni)) in kc.chunks(c).zip(uc).zip(unc.iter_mut()).enumerate() {
+            let s = dot(krow, v);
+            let ai = a[i].to_f64();
+            let row_mass = (*ui * s).to_f64();
+            stat.err = stat.err.max(((row_mass - ai) / ai).abs());
+            let un = a[i] / s;
+            stat.bad |= !(s > T::TINY && un <= hi && un >= lo);
+            *uni = un;
+            axpy(un, krow, pc);
+        }
+        stat
+    }
+}
 
 /// Entries per chunk of rows below which a pass is not split.
 const CHUNK_ENTRIES: usize = 16 * 1024;
@@ -226,29 +393,15 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
         // F_i = log a_i - logsumexp_j (S_ij + G_j), with row i of K as scratch: it keeps
         // K'_ij = exp(S_ij + G_j - max_j (S_ij + G_j)).
         let row_pass = |(ch, ((kc, fc), rc)): RowChunk<'_, T>| {
-            dispatch(|| {
-                for (di, ((krow, fi), ri)) in kc
-                    .chunks_mut(c)
-                    .zip(fc.iter_mut())
-                    .zip(rc.iter_mut())
-                    .enumerate()
-                {
-                    let i = ch * rpc + di;
-                    let s = score_row(scores, &dustbin_row, m, n, i);
-                    for ((kj, sj), gj) in krow.iter_mut().zip(s).zip(big_g) {
-                        *kj = *sj + *gj;
-                    }
-                    krow[n] = alpha + big_g[n];
-                    let mx = max_of(krow);
-                    for kj in krow.iter_mut() {
-                        *kj = *kj - mx;
-                    }
-                    T::exp_in_place(krow);
-                    let sum = sum_of(krow);
-                    *fi = log_a[i] - mx - sum.ln();
-                    *ri = (a[i] / sum, min_of(krow));
-                }
-            })
+            let rows = RowsOf {
+                scores,
+                dustbin_row: &dustbin_row,
+                m,
+                n,
+                c,
+                first: ch * rpc,
+            };
+            log_rows(&rows, kc, fc, rc, big_g, alpha, log_a, a);
         };
         if self.parallel {
             self.k
@@ -269,20 +422,15 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
         // Column maxima c_j = max_i (S_ij + F_i), per chunk then reduced.
         let big_f = &self.big_f;
         let max_pass = |(ch, pc): (usize, &mut [T])| {
-            dispatch(|| {
-                pc.fill(T::NEG_INFINITY);
-                let rows = (ch * rpc)..((ch + 1) * rpc).min(m + 1);
-                for i in rows {
-                    let s = score_row(scores, &dustbin_row, m, n, i);
-                    let fi = big_f[i];
-                    for (pj, sj) in pc.iter_mut().zip(s) {
-                        let x = *sj + fi;
-                        *pj = if x > *pj { x } else { *pj };
-                    }
-                    let x = alpha + fi;
-                    pc[n] = if x > pc[n] { x } else { pc[n] };
-                }
-            })
+            let rows = RowsOf {
+                scores,
+                dustbin_row: &dustbin_row,
+                m,
+                n,
+                c,
+                first: ch * rpc,
+            };
+            column_max_rows(&rows, ((ch + 1) * rpc).min(m + 1), big_f, alpha, pc);
         };
         if self.parallel {
             self.partials
@@ -315,29 +463,18 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
         } else {
             Vec::new()
         };
-        let rows = &row_scale;
+        let rows_scale = row_scale.as_slice();
         let rebuild_pass = |(ch, (kc, pc)): (usize, (&mut [T], &mut [T]))| {
-            dispatch(|| {
-                pc.fill(T::ZERO);
-                for (di, krow) in kc.chunks_mut(c).enumerate() {
-                    let i = ch * rpc + di;
-                    if rescale {
-                        let ai = rows[i].0;
-                        for (kj, sj) in krow.iter_mut().zip(&col_scale) {
-                            *kj = *kj * ai * *sj;
-                        }
-                    } else {
-                        let s = score_row(scores, &dustbin_row, m, n, i);
-                        let fi = big_f[i];
-                        for ((kj, sj), cj) in krow.iter_mut().zip(s).zip(cm) {
-                            *kj = *sj + fi - *cj;
-                        }
-                        krow[n] = alpha + fi - cm[n];
-                        T::exp_in_place(krow);
-                    }
-                    add_assign(krow, pc);
-                }
-            })
+            let rows = RowsOf {
+                scores,
+                dustbin_row: &dustbin_row,
+                m,
+                n,
+                c,
+                first: ch * rpc,
+            };
+            let by_scaling = rescale.then_some((rows_scale, col_scale.as_slice()));
+            rebuild_rows(&rows, kc, pc, by_scaling, big_f, cm, alpha);
         };
         if self.parallel {
             self.k
@@ -367,23 +504,10 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
         let (v, a) = (&self.v, &self.ck.a);
         let (lo, hi) = (T::ONE / T::ABSORB, T::ABSORB);
         let pass = |(ch, (((kc, uc), unc), (pc, sc))): IterChunk<'_, T>| {
-            dispatch(|| {
-                pc.fill(T::ZERO);
-                let mut stat = Stat::default();
-                for (di, ((krow, ui), uni)) in kc.chunks(c).zip(uc).zip(unc.iter_mut()).enumerate()
-                {
-                    let i = ch * rpc + di;
-                    let s = dot(krow, v);
-                    let ai = a[i].to_f64();
-                    let row_mass = (*ui * s).to_f64();
-                    stat.err = stat.err.max(((row_mass - ai) / ai).abs());
-                    let un = a[i] / s;
-                    stat.bad |= !(s > T::TINY && un <= hi && un >= lo);
-                    *uni = un;
-                    axpy(un, krow, pc);
-                }
-                sc[0] = stat;
-            })
+            // A named `#[inline(always)]` function compiled once more with AVX2 + FMA: a
+            // closure handed to a dispatcher is not reliably inlined into it, and then
+            // runs at the baseline's SSE2 width.
+            sc[0] = exp_iteration_rows(kc, uc, unc, pc, v, &a[ch * rpc..], c, (lo, hi));
         };
         if self.parallel {
             self.k
@@ -433,17 +557,7 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
         let mut row_sums = vec![T::ZERO; self.r];
         let (u, v) = (&self.u, &self.v);
         let pass = |(ch, ((kc, rc), pc)): FinishChunk<'_, T>| {
-            dispatch(|| {
-                pc.fill(T::ZERO);
-                for (di, (krow, ri)) in kc.chunks_mut(c).zip(rc.iter_mut()).enumerate() {
-                    let ui = u[ch * rpc + di];
-                    for (kj, vj) in krow.iter_mut().zip(v) {
-                        *kj = ui * *kj * *vj;
-                    }
-                    *ri = sum_of(krow);
-                    add_assign(krow, pc);
-                }
-            })
+            finish_rows(kc, rc, pc, &u[ch * rpc..], v, c);
         };
         if self.parallel {
             self.k

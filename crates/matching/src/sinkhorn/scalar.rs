@@ -11,6 +11,47 @@ use core::ops::{Add, AddAssign, Div, Mul, Neg, Sub};
 
 use faer::traits::pulp;
 
+/// Defines a kernel function twice: the baseline build, and a copy compiled with AVX2 and
+/// FMA that the function calls instead when the processor has them (detected at run time,
+/// cached by `std`). The body is an `#[inline(always)]` function inlined into a
+/// `#[target_feature]` one, so the features reach it for certain; a closure handed to
+/// [`dispatch`] is left to the inliner's judgement, and when it is not inlined it runs at
+/// the baseline's SSE2 width (as `perf annotate` showed for the exp-domain iteration).
+macro_rules! simd_kernel {
+    (
+        $(#[$meta:meta])*
+        fn $name:ident<$t:ident: SinkhornScalar>($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty
+        $body:block
+    ) => {
+        $(#[$meta])*
+        #[allow(clippy::too_many_arguments, clippy::unused_unit)]
+        // The one unsafe call of the crate: a `#[target_feature]` function called after
+        // detecting its features.
+        #[allow(unsafe_code)]
+        fn $name<$t: SinkhornScalar>($($arg: $ty),*) -> $ret {
+            #[inline(always)]
+            #[allow(clippy::too_many_arguments, clippy::unused_unit)]
+            fn body<$t: SinkhornScalar>($($arg: $ty),*) -> $ret $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                #[allow(clippy::too_many_arguments, clippy::unused_unit)]
+                fn avx2<$t: SinkhornScalar>($($arg: $ty),*) -> $ret {
+                    body($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: both features were detected on this processor.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            body($($arg),*)
+        }
+    };
+}
+pub(crate) use simd_kernel;
+
 /// Runs `f` with the processor's widest SIMD feature set enabled for everything that
 /// inlines into it.
 #[inline(always)]
