@@ -40,6 +40,10 @@ use super::{
 };
 use crate::error::MatchingError;
 
+/// The log step's rescaling of the row pass's kernel: per row `(a_i / sum_j K'_ij, _)`,
+/// per column `exp(-G_j - c_j)`.
+type Rescaling<'s, T> = (&'s [(T, T)], &'s [T]);
+
 /// Where a pass over a chunk of rows reads its scores: the score matrix, the dustbin row,
 /// the shape, and the chunk's first row.
 struct RowsOf<'s, T> {
@@ -123,7 +127,7 @@ simd_kernel! {
         rows: &RowsOf<'_, T>,
         kc: &mut [T],
         pc: &mut [T],
-        by_scaling: Option<(&[(T, T)], &[T])>,
+        by_scaling: Option<Rescaling<'_, T>>,
         big_f: &[T],
         cm: &[T],
         alpha: T,
