@@ -18,7 +18,7 @@ use tch::{Kind, Tensor};
 
 use super::clip::{PointGrid, PreparedClip};
 use crate::RegisterError;
-use crate::bridge::Tape;
+use crate::bridge::{HostTensor, Tape};
 use crate::kernels::SinkhornOp;
 
 /// The coarse soft matchings of every pair `i < j` of a clip.
@@ -255,16 +255,8 @@ impl UpsampledLocator {
                 got: size,
             });
         }
-        let flat = descriptors
-            .detach()
-            .to_device(tch::Device::Cpu)
-            .to_kind(Kind::Float)
-            .contiguous()
-            .view([-1]);
-        let values =
-            Vec::<f32>::try_from(&flat).map_err(RegisterError::torch("descriptors to host"))?;
         Ok(Self {
-            values,
+            values: HostTensor::<f32>::from_tensor(descriptors)?.data,
             dim: size[1] as usize,
             width,
             height,
@@ -409,25 +401,7 @@ pub fn refine_anchors(anchors: &mut Anchors, grids: &[PointGrid], poses_wc: &[Se
     let cameras: Vec<PinholeCamera> = grids.iter().map(|g| g.camera).collect();
     let poses_cw: Vec<Se3> = poses_wc.iter().map(Se3::inverse).collect();
     for a in 0..anchors.len() {
-        let observations: Vec<Observation> = anchors.pixels[a]
-            .iter()
-            .enumerate()
-            .filter_map(|(frame, px)| px.map(|pixel| Observation { frame, pixel }))
-            .collect();
-        let Some(first) = observations.first() else {
-            unrefined += 1;
-            continue;
-        };
-        let Some(p) = anchors.points[a][first.frame] else {
-            unrefined += 1;
-            continue;
-        };
-        let Ok(initial) = anchor_from_depth(
-            &cameras[first.frame],
-            &poses_cw[first.frame],
-            &first.pixel,
-            p[2],
-        ) else {
+        let Some((observations, initial)) = depth_start(anchors, a, &cameras, &poses_cw) else {
             unrefined += 1;
             continue;
         };
@@ -441,15 +415,57 @@ pub fn refine_anchors(anchors: &mut Anchors, grids: &[PointGrid], poses_wc: &[Se
             unrefined += 1;
             continue;
         };
-        let world = refined.anchors[0].point;
-        for obs in &observations {
-            let x = poses_cw[obs.frame].transform_point(&world);
-            if x.z > 0.0 {
-                anchors.points[a][obs.frame] = Some([x.x, x.y, x.z]);
-            }
-        }
+        write_back(
+            anchors,
+            a,
+            &observations,
+            &poses_cw,
+            &refined.anchors[0].point,
+        );
     }
     unrefined
+}
+
+/// Anchor `a`'s observations and its world point back-projected from the depth of its
+/// first observation, or `None` when it has none or that depth is unusable.
+fn depth_start(
+    anchors: &Anchors,
+    a: usize,
+    cameras: &[PinholeCamera],
+    poses_cw: &[Se3],
+) -> Option<(Vec<Observation>, Point3<f64>)> {
+    let observations: Vec<Observation> = anchors.pixels[a]
+        .iter()
+        .enumerate()
+        .filter_map(|(frame, px)| px.map(|pixel| Observation { frame, pixel }))
+        .collect();
+    let first = observations.first()?;
+    let p = anchors.points[a][first.frame]?;
+    let start = anchor_from_depth(
+        &cameras[first.frame],
+        &poses_cw[first.frame],
+        &first.pixel,
+        p[2],
+    )
+    .ok()?;
+    Some((observations, start))
+}
+
+/// Writes the world point `world` of anchor `a` into each observing frame's camera
+/// coordinates, where it lies in front of the camera.
+fn write_back(
+    anchors: &mut Anchors,
+    a: usize,
+    observations: &[Observation],
+    poses_cw: &[Se3],
+    world: &Point3<f64>,
+) {
+    for obs in observations {
+        let x = poses_cw[obs.frame].transform_point(world);
+        if x.z > 0.0 {
+            anchors.points[a][obs.frame] = Some([x.x, x.y, x.z]);
+        }
+    }
 }
 
 /// Refines the anchors' 3D locations together with the poses of views `1..` (view 0
@@ -474,21 +490,7 @@ pub fn refine_anchors_and_poses_of_clip(
     let mut initial = Vec::new();
     let mut observations = Vec::new();
     for a in 0..anchors.len() {
-        let obs: Vec<Observation> = anchors.pixels[a]
-            .iter()
-            .enumerate()
-            .filter_map(|(frame, px)| px.map(|pixel| Observation { frame, pixel }))
-            .collect();
-        let Some(first) = obs.first() else { continue };
-        let Some(p) = anchors.points[a][first.frame] else {
-            continue;
-        };
-        let Ok(start) = anchor_from_depth(
-            &cameras[first.frame],
-            &poses_cw[first.frame],
-            &first.pixel,
-            p[2],
-        ) else {
+        let Some((obs, start)) = depth_start(anchors, a, &cameras, &poses_cw) else {
             continue;
         };
         if obs.len() < 2 {
@@ -525,12 +527,7 @@ pub fn refine_anchors_and_poses_of_clip(
         .iter()
         .zip(included.iter().zip(&observations))
     {
-        for ob in obs {
-            let x = adjusted.poses_cw[ob.frame].transform_point(world);
-            if x.z > 0.0 {
-                anchors.points[a][ob.frame] = Some([x.x, x.y, x.z]);
-            }
-        }
+        write_back(anchors, a, obs, &adjusted.poses_cw, world);
     }
     for (wc, cw) in poses_wc.iter_mut().zip(&adjusted.poses_cw) {
         *wc = cw.inverse();
