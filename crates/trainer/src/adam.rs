@@ -39,6 +39,16 @@ impl Adam {
         }
     }
 
+    /// Sets the learning rate of the next updates (a schedule's value for the step).
+    pub fn set_learning_rate(&mut self, learning_rate: f64) {
+        self.learning_rate = learning_rate;
+    }
+
+    /// The learning rate of the next update.
+    pub fn learning_rate(&self) -> f64 {
+        self.learning_rate
+    }
+
     /// Steps taken so far.
     pub fn steps_taken(&self) -> i64 {
         self.step

@@ -305,6 +305,63 @@ pub struct OptimConfig {
     /// optimizer starts fresh. Absent: the seeded initialization.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial_weights: Option<String>,
+    /// A cosine decay of the learning rate (absent: the paper's constant rate). Like
+    /// `steps`, it may change when a run resumes (the change is recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learning_rate_decay: Option<LearningRateDecay>,
+}
+
+/// A cosine decay of Adam's learning rate from `optim.learning_rate` `lr_0` at
+/// `start_step` to `final_learning_rate` `lr_1` at `end_step`, constant outside:
+///
+/// ```text
+/// lr(s) = lr_1 + (lr_0 - lr_1) (1 + cos(pi (s - start) / (end - start))) / 2,  start <= s <= end
+/// ```
+///
+/// Beyond the paper (a constant 5e-4 over batches of clips): a run here trains one clip a
+/// step, so its gradients are noisier, and a decaying rate lets it settle.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearningRateDecay {
+    /// The last step at the full rate.
+    pub start_step: usize,
+    /// The first step at the final rate.
+    pub end_step: usize,
+    /// The rate from `end_step` on.
+    pub final_learning_rate: f64,
+}
+
+impl OptimConfig {
+    /// The learning rate of step `step` (0-based).
+    ///
+    /// ```
+    /// # use anchorreg_trainer::config::{LearningRateDecay, TrainConfig};
+    /// # use approx::assert_relative_eq;
+    /// let mut optim = TrainConfig::paper().optim;
+    /// optim.learning_rate_decay = Some(LearningRateDecay {
+    ///     start_step: 100,
+    ///     end_step: 300,
+    ///     final_learning_rate: 1e-4,
+    /// });
+    /// assert_relative_eq!(optim.learning_rate_at(50), 5e-4);
+    /// assert_relative_eq!(optim.learning_rate_at(200), 3e-4, epsilon = 1e-12);
+    /// assert_relative_eq!(optim.learning_rate_at(1000), 1e-4);
+    /// ```
+    pub fn learning_rate_at(&self, step: usize) -> f64 {
+        let Some(decay) = self.learning_rate_decay else {
+            return self.learning_rate;
+        };
+        if step <= decay.start_step {
+            return self.learning_rate;
+        }
+        if step >= decay.end_step {
+            return decay.final_learning_rate;
+        }
+        let progress =
+            (step - decay.start_step) as f64 / (decay.end_step - decay.start_step) as f64;
+        let cosine = 0.5 * (1.0 + (std::f64::consts::PI * progress).cos());
+        decay.final_learning_rate + (self.learning_rate - decay.final_learning_rate) * cosine
+    }
 }
 
 /// A whole training run.
@@ -370,6 +427,7 @@ impl TrainConfig {
                 checkpoint_every: 1000,
                 seed: 0,
                 initial_weights: None,
+                learning_rate_decay: None,
             },
         }
     }
@@ -467,6 +525,22 @@ impl TrainConfig {
                 "optim.learning_rate must be positive, got {}",
                 self.optim.learning_rate
             ));
+        }
+        if let Some(decay) = self.optim.learning_rate_decay {
+            if decay.end_step <= decay.start_step {
+                return bad(format!(
+                    "optim.learning_rate_decay.end_step ({}) must exceed start_step ({})",
+                    decay.end_step, decay.start_step
+                ));
+            }
+            let rate = decay.final_learning_rate;
+            if !(rate > 0.0 && rate <= self.optim.learning_rate) {
+                return bad(format!(
+                    "optim.learning_rate_decay.final_learning_rate must lie in (0, \
+                     learning_rate = {}], got {rate}",
+                    self.optim.learning_rate
+                ));
+            }
         }
         if self.optim.betas.iter().any(|b| !(0.0..1.0).contains(b)) {
             return bad(format!(

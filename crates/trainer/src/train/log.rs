@@ -76,6 +76,10 @@ pub struct StepRecord {
     /// The source the clip came from, where several are mixed (`data.sources`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<String>,
+    /// The learning rate of the step's update (absent in logs written before it was
+    /// recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learning_rate: Option<f64>,
     /// Seconds per stage.
     pub seconds: StepSeconds,
 }

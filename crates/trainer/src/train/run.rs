@@ -48,6 +48,18 @@ pub struct Amendment {
     pub before: crate::config::PipelineConfig,
     /// The table the run goes on with.
     pub after: crate::config::PipelineConfig,
+    /// The learning-rate decay before and after, where it changed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learning_rate_decay: Option<DecayChange>,
+}
+
+/// A change of `optim.learning_rate_decay` at a resume.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DecayChange {
+    /// The checkpoint's decay.
+    pub before: Option<crate::config::LearningRateDecay>,
+    /// The decay the run goes on with.
+    pub after: Option<crate::config::LearningRateDecay>,
 }
 
 /// How a run is carried out (beside the configuration).
@@ -142,13 +154,19 @@ pub fn run_with_progress(
                 options.device,
                 options.amend_pipeline,
             )?;
-            let before = checkpoint::read_state(&dir)?.config.pipeline;
-            if before != config.pipeline {
+            let stored = checkpoint::read_state(&dir)?.config;
+            let decay_before = stored.optim.learning_rate_decay;
+            let decay_after = config.optim.learning_rate_decay;
+            if stored.pipeline != config.pipeline || decay_before != decay_after {
                 let mut log = JsonLines::open(&run_dir.join(AMENDMENTS_FILE), trainer.step() + 1)?;
                 log.write(&Amendment {
                     step: trainer.step(),
-                    before,
+                    before: stored.pipeline,
                     after: config.pipeline.clone(),
+                    learning_rate_decay: (decay_before != decay_after).then_some(DecayChange {
+                        before: decay_before,
+                        after: decay_after,
+                    }),
                 })?;
             }
             trainer

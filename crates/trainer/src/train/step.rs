@@ -118,7 +118,8 @@ impl Trainer {
     }
 
     /// Resumes from the checkpoint directory `dir` with `config` (whose fields other than
-    /// `optim.steps` must equal the checkpoint's; the error names the first that differs).
+    /// `optim.steps` and `optim.learning_rate_decay` must equal the checkpoint's; the
+    /// error names the first that differs).
     pub fn from_checkpoint(
         dir: &Path,
         config: &TrainConfig,
@@ -140,6 +141,7 @@ impl Trainer {
         let stored = checkpoint::read_state(dir)?;
         let mut expected = stored.config.clone();
         expected.optim.steps = config.optim.steps;
+        expected.optim.learning_rate_decay = config.optim.learning_rate_decay;
         if amend_pipeline {
             expected.pipeline = config.pipeline.clone();
         }
@@ -226,6 +228,7 @@ impl Trainer {
             skipped: None,
             left_out: SkipCounts::default(),
             source: None,
+            learning_rate: Some(self.config.optim.learning_rate_at(step)),
             seconds: StepSeconds::default(),
         };
         let outcome = self.forward_backward(clip, step, &mut record, inspect);
@@ -304,14 +307,16 @@ impl Trainer {
             grads = tch::no_grad(|| grads.iter().map(|g| g * scale).collect());
             record.clipped = true;
         }
+        self.optimizer
+            .set_learning_rate(self.config.optim.learning_rate_at(step));
         self.optimizer.step(&self.params, &grads)?;
         if let Some(name) = first_non_finite(&self.params) {
             // Adam's update is bounded by the learning rate; only an absurd rate gets here.
             return Err(TrainerError::Config {
                 reason: format!(
                     "parameter {name} is not finite after the update of step {step}; \
-                     optim.learning_rate = {} is too large",
-                    self.config.optim.learning_rate
+                     its learning rate {} is too large",
+                    self.optimizer.learning_rate()
                 ),
             });
         }

@@ -275,6 +275,61 @@ mod resume {
         assert!(err.contains("optim.learning_rate"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
+
+    #[test]
+    fn a_resume_may_add_a_learning_rate_decay_which_the_steps_follow_and_the_log_records() {
+        use anchorreg_trainer::config::LearningRateDecay;
+        use anchorreg_trainer::train::run::{AMENDMENTS_FILE, Amendment};
+        let _generator = lock_generator();
+        let dir = scratch("decay");
+        let config = tiny_config();
+        let options = TrainRunOptions {
+            steps: Some(1),
+            validation_clips: 0,
+            ..TrainRunOptions::default()
+        };
+        run(&config, &dir, &options).unwrap();
+        let mut decayed = config.clone();
+        let decay = LearningRateDecay {
+            start_step: 1,
+            end_step: 3,
+            final_learning_rate: config.optim.learning_rate / 10.0,
+        };
+        decayed.optim.learning_rate_decay = Some(decay);
+        let summary = run(
+            &decayed,
+            &dir,
+            &TrainRunOptions {
+                resume: true,
+                steps: Some(4),
+                ..options
+            },
+        )
+        .unwrap();
+        assert_eq!((summary.start_step, summary.end_step), (1, 4));
+        let rates: Vec<f64> = std::fs::read_to_string(dir.join("steps.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .map(|v| v["learning_rate"].as_f64().unwrap())
+            .collect();
+        let full = config.optim.learning_rate;
+        let expected = [full, full, 0.55 * full, 0.1 * full];
+        assert_eq!(rates.len(), expected.len());
+        for (got, want) in rates.iter().zip(expected) {
+            approx::assert_relative_eq!(*got, want, max_relative = 1e-12);
+        }
+        let records: Vec<Amendment> = std::fs::read_to_string(dir.join(AMENDMENTS_FILE))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(records.len(), 1);
+        let change = records[0].learning_rate_decay.as_ref().unwrap();
+        assert_eq!((change.before, change.after), (None, Some(decay)));
+        assert_eq!(records[0].before, records[0].after);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
 
 mod non_finite {
