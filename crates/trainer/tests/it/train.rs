@@ -217,9 +217,18 @@ mod resume {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    /// The run's `amendments.jsonl`, parsed.
+    fn amendments(dir: &std::path::Path) -> Vec<anchorreg_trainer::train::run::Amendment> {
+        let path = dir.join(anchorreg_trainer::train::run::AMENDMENTS_FILE);
+        std::fs::read_to_string(path)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    }
+
     #[test]
     fn an_amended_resume_goes_on_with_a_new_pipeline_table_and_records_it() {
-        use anchorreg_trainer::train::run::{AMENDMENTS_FILE, Amendment};
         let _generator = lock_generator();
         let dir = scratch("amend");
         let config = tiny_config();
@@ -249,11 +258,7 @@ mod resume {
         )
         .unwrap();
         assert_eq!((summary.start_step, summary.end_step), (1, 2));
-        let lines = std::fs::read_to_string(dir.join(AMENDMENTS_FILE)).unwrap();
-        let records: Vec<Amendment> = lines
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
+        let records = amendments(&dir);
         assert_eq!(records.len(), 1);
         assert_eq!(records[0].step, 1);
         assert_eq!(records[0].before, config.pipeline);
@@ -279,7 +284,6 @@ mod resume {
     #[test]
     fn a_resume_may_add_a_learning_rate_decay_which_the_steps_follow_and_the_log_records() {
         use anchorreg_trainer::config::LearningRateDecay;
-        use anchorreg_trainer::train::run::{AMENDMENTS_FILE, Amendment};
         let _generator = lock_generator();
         let dir = scratch("decay");
         let config = tiny_config();
@@ -319,11 +323,7 @@ mod resume {
         for (got, want) in rates.iter().zip(expected) {
             approx::assert_relative_eq!(*got, want, max_relative = 1e-12);
         }
-        let records: Vec<Amendment> = std::fs::read_to_string(dir.join(AMENDMENTS_FILE))
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
+        let records = amendments(&dir);
         assert_eq!(records.len(), 1);
         let change = records[0].learning_rate_decay.as_ref().unwrap();
         assert_eq!((change.before, change.after), (None, Some(decay)));
