@@ -1,7 +1,7 @@
 //! `anchorreg train`: trains the paper's method.
 //!
 //! ```text
-//! anchorreg train --config FILE --out RUN_DIR [--resume [--amend-pipeline]] [--steps N]
+//! anchorreg train --config FILE --out RUN_DIR [--resume [--amend-pipeline] [--amend-sources]] [--steps N]
 //!                 [--validation-clips K] [--device cpu|auto|cuda[:N]] [--no-progress]
 //! anchorreg train --config FILE --bench-steps N
 //! ```
@@ -37,6 +37,10 @@ pub struct Args {
     /// (recorded in the run's `amendments.jsonl`); every other field must still match.
     #[arg(long, requires = "resume")]
     amend_pipeline: bool,
+    /// With --resume: go on with other `data.sources` (the training mixture; recorded in
+    /// the run's `amendments.jsonl`); the validation source and the rest must still match.
+    #[arg(long, requires = "resume")]
+    amend_sources: bool,
     /// Train until this many steps are done in total (default: optim.steps).
     #[arg(long)]
     steps: Option<usize>,
@@ -174,7 +178,10 @@ pub fn run(args: Args) -> Result<()> {
         steps: args.steps,
         validation_clips: args.validation_clips,
         device,
-        amend_pipeline: args.amend_pipeline,
+        amend: anchorreg_trainer::train::Amendable {
+            pipeline: args.amend_pipeline,
+            sources: args.amend_sources,
+        },
     };
     let bar = crate::progress::Bar::new(!args.no_progress);
     let summary = run_with_progress(&config, &out, &options, &bar)

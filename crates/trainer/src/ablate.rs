@@ -517,7 +517,7 @@ fn train_variant(
             steps: Some(config.optim.steps),
             validation_clips: 0,
             device,
-            amend_pipeline: false,
+            amend: Default::default(),
         };
         let summary = run(config, run_dir, &options)?;
         if summary.stopped {

@@ -21,5 +21,5 @@ pub use checkpoint::TrainState;
 pub use data::{ClipSource, validation_clips};
 pub use log::{StepRecord, StepSeconds};
 pub use run::{RunSummary, STOP_FILE, TrainRunOptions, run, run_with_progress};
-pub use step::Trainer;
+pub use step::{Amendable, Trainer};
 pub use validate::{ErrorStats, ValidationRecord, validate};

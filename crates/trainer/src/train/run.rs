@@ -25,7 +25,7 @@ use super::checkpoint;
 use super::data::{ClipSource, validation_clips};
 use super::log::{JsonLines, StepRecord, read_steps};
 use super::plot::write_loss_plot;
-use super::step::Trainer;
+use super::step::{Amendable, Trainer};
 use super::validate::{ValidationRecord, validate};
 use crate::TrainerError;
 use crate::config::TrainConfig;
@@ -35,8 +35,8 @@ use anchorreg::pipeline::clip::PreparedClip;
 /// The name of the stop file in a run directory.
 pub const STOP_FILE: &str = "STOP";
 
-/// The run directory's record of `[pipeline]` changes made on resuming
-/// ([`TrainRunOptions::amend_pipeline`]), one JSON line each.
+/// The run directory's record of changes made on resuming ([`TrainRunOptions::amend`]
+/// and the learning-rate decay), one JSON line each.
 pub const AMENDMENTS_FILE: &str = "amendments.jsonl";
 
 /// One line of [`AMENDMENTS_FILE`]: from `step` on, the run trains with `after`.
@@ -51,6 +51,18 @@ pub struct Amendment {
     /// The learning-rate decay before and after, where it changed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learning_rate_decay: Option<DecayChange>,
+    /// The training sources before and after, where they changed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sources: Option<SourcesChange>,
+}
+
+/// A change of `data.sources` at a resume.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SourcesChange {
+    /// The checkpoint's sources.
+    pub before: Vec<crate::config::SourceConfig>,
+    /// The sources the run goes on with.
+    pub after: Vec<crate::config::SourceConfig>,
 }
 
 /// A change of `optim.learning_rate_decay` at a resume.
@@ -73,9 +85,10 @@ pub struct TrainRunOptions {
     pub validation_clips: usize,
     /// Where the network lives.
     pub device: Device,
-    /// With `resume`: accept a `[pipeline]` table that differs from the checkpoint's; the
-    /// change is appended to the run's `amendments.jsonl` with the step it starts at.
-    pub amend_pipeline: bool,
+    /// With `resume`: the parts of the configuration that may differ from the
+    /// checkpoint's; a change is appended to the run's `amendments.jsonl` with the step
+    /// it starts at.
+    pub amend: Amendable,
 }
 
 impl Default for TrainRunOptions {
@@ -85,7 +98,7 @@ impl Default for TrainRunOptions {
             steps: None,
             validation_clips: 8,
             device: Device::Cpu,
-            amend_pipeline: false,
+            amend: Amendable::default(),
         }
     }
 }
@@ -148,16 +161,14 @@ pub fn run_with_progress(
     let latest = checkpoint::latest(run_dir)?;
     let mut trainer = match (options.resume, latest) {
         (true, Some(dir)) => {
-            let trainer = Trainer::from_checkpoint_amended(
-                &dir,
-                config,
-                options.device,
-                options.amend_pipeline,
-            )?;
+            let trainer =
+                Trainer::from_checkpoint_amended(&dir, config, options.device, options.amend)?;
             let stored = checkpoint::read_state(&dir)?.config;
             let decay_before = stored.optim.learning_rate_decay;
             let decay_after = config.optim.learning_rate_decay;
-            if stored.pipeline != config.pipeline || decay_before != decay_after {
+            let sources_changed = stored.data.sources != config.data.sources;
+            if stored.pipeline != config.pipeline || decay_before != decay_after || sources_changed
+            {
                 let mut log = JsonLines::open(&run_dir.join(AMENDMENTS_FILE), trainer.step() + 1)?;
                 log.write(&Amendment {
                     step: trainer.step(),
@@ -166,6 +177,10 @@ pub fn run_with_progress(
                     learning_rate_decay: (decay_before != decay_after).then_some(DecayChange {
                         before: decay_before,
                         after: decay_after,
+                    }),
+                    sources: sources_changed.then(|| SourcesChange {
+                        before: stored.data.sources.clone(),
+                        after: config.data.sources.clone(),
                     }),
                 })?;
             }

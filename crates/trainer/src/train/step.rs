@@ -73,6 +73,17 @@ fn trainable(net: &FeatureNetwork) -> Vec<(String, Tensor)> {
     params
 }
 
+/// What a resume may change beside `optim.steps` and `optim.learning_rate_decay`
+/// (each change is recorded in the run's `amendments.jsonl`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Amendable {
+    /// The `[pipeline]` table: the method's iteration counts, anchors, kernels.
+    pub pipeline: bool,
+    /// `data.sources`: the training mixture (sources, their frame ranges, gaps and
+    /// weights). The validation source stays, so the validation curve stays one series.
+    pub sources: bool,
+}
+
 impl Trainer {
     /// A fresh run at step 0: the network initialised from `config.optim.seed`.
     pub fn new(config: &TrainConfig, device: Device) -> Result<Self, TrainerError> {
@@ -125,25 +136,29 @@ impl Trainer {
         config: &TrainConfig,
         device: Device,
     ) -> Result<Self, TrainerError> {
-        Self::from_checkpoint_amended(dir, config, device, false)
+        Self::from_checkpoint_amended(dir, config, device, Amendable::default())
     }
 
-    /// As [`Self::from_checkpoint`]; with `amend_pipeline`, `config.pipeline` may also
-    /// differ from the checkpoint's (the method's iteration counts, anchors, kernels: none
-    /// of them shapes a parameter or the optimizer state), so a run can go on with a
-    /// changed method. The data, network, components and optimizer must still match.
+    /// As [`Self::from_checkpoint`]; the parts of the configuration that `amendable` names
+    /// may also differ from the checkpoint's (none of them shapes a parameter or the
+    /// optimizer state), so a run can go on with a changed method or training mixture.
+    /// The rest of the data table (views, size, augmentation, validation), the network,
+    /// components and optimizer must still match.
     pub fn from_checkpoint_amended(
         dir: &Path,
         config: &TrainConfig,
         device: Device,
-        amend_pipeline: bool,
+        amendable: Amendable,
     ) -> Result<Self, TrainerError> {
         let stored = checkpoint::read_state(dir)?;
         let mut expected = stored.config.clone();
         expected.optim.steps = config.optim.steps;
         expected.optim.learning_rate_decay = config.optim.learning_rate_decay;
-        if amend_pipeline {
+        if amendable.pipeline {
             expected.pipeline = config.pipeline.clone();
+        }
+        if amendable.sources {
+            expected.data.sources = config.data.sources.clone();
         }
         if &expected != config {
             let a = toml::Value::try_from(&expected).ok();

@@ -9,7 +9,7 @@ use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
 use anchorreg_trainer::pipeline::forward;
 use anchorreg_trainer::train::checkpoint;
-use anchorreg_trainer::train::{ClipSource, TrainRunOptions, Trainer, run};
+use anchorreg_trainer::train::{Amendable, ClipSource, TrainRunOptions, Trainer, run};
 use anchorreg_trainer::{TrainConfig, TrainerError};
 use tch::{Device, Tensor};
 
@@ -252,7 +252,10 @@ mod resume {
             &amended,
             &dir,
             &TrainRunOptions {
-                amend_pipeline: true,
+                amend: Amendable {
+                    pipeline: true,
+                    ..Amendable::default()
+                },
                 ..resume.clone()
             },
         )
@@ -270,7 +273,10 @@ mod resume {
             &other,
             &dir,
             &TrainRunOptions {
-                amend_pipeline: true,
+                amend: Amendable {
+                    pipeline: true,
+                    ..Amendable::default()
+                },
                 steps: Some(3),
                 ..resume
             },
@@ -328,6 +334,87 @@ mod resume {
         let change = records[0].learning_rate_decay.as_ref().unwrap();
         assert_eq!((change.before, change.after), (None, Some(decay)));
         assert_eq!(records[0].before, records[0].after);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn an_amended_resume_may_add_a_training_source_which_the_next_steps_draw_from() {
+        use anchorreg_trainer::config::SourceConfig;
+        let _generator = lock_generator();
+        let dir = scratch("sources");
+        let renders = |name: &str, frame_gap: usize, weight: f64| SourceConfig {
+            name: name.into(),
+            path: None,
+            optional: None,
+            frames: None,
+            frame_gap,
+            weight,
+        };
+        let mut config = tiny_config();
+        config.data.sources = vec![renders("renders", config.data.frame_gap, 1.0)];
+        let options = TrainRunOptions {
+            steps: Some(1),
+            validation_clips: 0,
+            ..TrainRunOptions::default()
+        };
+        run(&config, &dir, &options).unwrap();
+        // A second source that all but every later step draws from.
+        let mut mixed = config.clone();
+        mixed
+            .data
+            .sources
+            .push(renders("renders-close", config.data.frame_gap / 2, 1e9));
+        let resume = TrainRunOptions {
+            resume: true,
+            steps: Some(3),
+            ..options
+        };
+        let err = run(&mixed, &dir, &resume).unwrap_err().to_string();
+        assert!(err.contains("data.sources"), "{err}");
+        let sources_only = Amendable {
+            sources: true,
+            ..Amendable::default()
+        };
+        let summary = run(
+            &mixed,
+            &dir,
+            &TrainRunOptions {
+                amend: sources_only,
+                ..resume.clone()
+            },
+        )
+        .unwrap();
+        assert_eq!((summary.start_step, summary.end_step), (1, 3));
+        let drawn: Vec<Option<String>> = std::fs::read_to_string(dir.join("steps.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .map(|v| v["source"].as_str().map(String::from))
+            .collect();
+        let close = Some("renders-close".to_string());
+        assert_eq!(drawn, [None, close.clone(), close]);
+        let records = amendments(&dir);
+        assert_eq!(records.len(), 1);
+        assert_eq!(records[0].step, 1);
+        assert_eq!(records[0].before, records[0].after);
+        let change = records[0].sources.as_ref().unwrap();
+        assert_eq!(change.before, config.data.sources);
+        assert_eq!(change.after, mixed.data.sources);
+        // The flag does not let the rest of the data table change.
+        let mut other = mixed.clone();
+        other.data.views += 1;
+        let err = run(
+            &other,
+            &dir,
+            &TrainRunOptions {
+                amend: sources_only,
+                steps: Some(4),
+                ..resume
+            },
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("data.views"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
