@@ -262,9 +262,12 @@ mod modes {
             ("SyncMatchPe", relative(run(&net, Method::SyncMatchPe))),
         ];
         eprintln!("SyncMatch loss {plain}; relative changes {changes:?}");
-        // Measured relative changes against SyncMatch (loss 0.0478): geometric cost 0.120,
-        // pose block 0.801. The floors are about a tenth of that.
-        for ((name, change), floor) in changes.into_iter().zip([0.012, 0.08]) {
+        // Measured relative changes against SyncMatch: geometric cost 0.120 on an AMD EPYC
+        // (loss 0.0478) and 0.0069 on an Intel Xeon (loss 0.0484: libtorch's kernels differ
+        // by CPU and the second round of matching amplifies it), pose block 0.80 on both. A
+        // mode that changes nothing changes it by exactly 0 (asserted above); the floors lie
+        // well below the smallest measurement.
+        for ((name, change), floor) in changes.into_iter().zip([0.002, 0.08]) {
             assert!(
                 change >= floor,
                 "{name} changes the SyncMatch loss by {change:.2e} relative, under the floor \
