@@ -4,7 +4,8 @@
 //! continues the unfinished runs and reuses finished evaluations.
 //!
 //! ```text
-//! anchorreg ablate --config configs/cpu.toml --out runs/ablate [--steps 120] [--warmup 20]
+//! anchorreg ablate --config configs/cpu.toml --out runs/ablate [--steps 400] [--warmup 50]
+//!                  [--seeds 0,1] [--equal-time]
 //!                  [--variants ours,ours-gc,...] [--heldout-scenes 8] [--heldout-frames 61]
 //!                  [--sun3d DIR | --no-sun3d] [--sun3d-gap 20] [--sun3d-peers FILE...]
 //!                  [--heldout-peers FILE...]
@@ -17,7 +18,7 @@ use std::path::PathBuf;
 use anchorreg_trainer::TrainConfig;
 use anchorreg_trainer::ablate::{
     AblationOptions, DEFAULT_STEPS, DEFAULT_WARMUP, ExtraSet, HeldoutSpec, VARIANTS, export_model,
-    markdown, run_ablation_with_progress, variant,
+    markdown, run_ablation_with_progress, run_dir, variant,
 };
 use anyhow::{Context, Result, bail};
 
@@ -36,6 +37,14 @@ pub struct Args {
     /// Anchor warm-up steps (training steps of anchor learning only) of the Ours variants.
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
     warmup: usize,
+    /// Comma-separated training seeds; every variant trains once per seed and the tables
+    /// report the mean and spread over them (default: the base configuration's seed).
+    #[arg(long, value_delimiter = ',')]
+    seeds: Vec<u64>,
+    /// Also train SyncM for as many seconds as Ours trained at each seed (needs the `ours`
+    /// and `syncm` variants).
+    #[arg(long)]
+    equal_time: bool,
     /// Comma-separated variants (slugs or table names); default: all nine.
     #[arg(long, value_delimiter = ',')]
     variants: Vec<String>,
@@ -76,7 +85,7 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     no_progress: bool,
-    /// After the run, copy a variant's final checkpoint into a model directory
+    /// After the run, copy a variant's final checkpoint (of the first seed) into a model directory
     /// (`SLUG=DIR`, e.g. `syncm=models/syncmatch`); repeatable.
     #[arg(long)]
     export: Vec<String>,
@@ -121,6 +130,8 @@ pub fn run(args: Args) -> Result<()> {
         extra,
         test_time: !args.no_test_time,
         device,
+        seeds: args.seeds.clone(),
+        equal_time: args.equal_time,
     };
     let exports = args
         .export
@@ -139,8 +150,10 @@ pub fn run(args: Args) -> Result<()> {
         args.out.join("ablation.md").display(),
         args.out.join("ablation.json").display()
     );
+    // The first seed's run, the one a single-seed ablation trains.
+    let seed = report.seeds.first().copied().unwrap_or_default();
     for (v, dir) in exports {
-        let step = export_model(&args.out.join(v.slug), &dir)
+        let step = export_model(&run_dir(&args.out, seed, v.slug), &dir)
             .with_context(|| format!("exporting {} into {}", v.name, dir.display()))?;
         println!("exported {} (step {step}) to {}", v.name, dir.display());
     }

@@ -4,7 +4,7 @@ use anchorreg_trainer::Progress;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 /// A progress bar on stderr (hidden when not `visible`): elapsed time, bar, position and a
-/// message.
+/// message. Its printed lines reach stderr either way.
 pub struct Bar(ProgressBar);
 
 impl Bar {
@@ -38,7 +38,11 @@ impl Progress for Bar {
         self.0.set_message(message);
     }
     fn println(&self, line: String) {
-        self.0.println(line);
+        if self.0.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.0.println(line);
+        }
     }
     fn finish(&self) {
         self.0.finish_and_clear();

@@ -1,26 +1,36 @@
 //! The paper's ablation and baseline table: every variant trained from the same base
-//! configuration (same seed, data and number of steps) and evaluated on the same pairs.
+//! configuration (same data and number of steps) at each of several seeds and evaluated
+//! on the same pairs.
 //!
 //! Variants ([`VARIANTS`]): the paper's method with every component (Ours) and with one
 //! removed (Ours-DE, Ours-SC, Ours-GC, Ours-PE); SyncMatch and the paper's modules added to
 //! it (SyncM, SyncM+PE, SyncM+GC, SyncM+DE+SC with ground-truth anchors). The SyncMatch
 //! rows train with the distance embedding off except SyncM+DE+SC, which is the point of
-//! that row.
+//! that row. [`SYNCM_EQUAL_TIME`] is SyncM trained for as many seconds as Ours (SyncM's
+//! step is several times cheaper, so a fixed step budget favours neither fairly).
 //!
-//! [`run_ablation`] does, per variant, resumably:
-//! 1. derive the configuration ([`variant_config`]) and train it into `OUT/<slug>/`
-//!    through [`crate::train::run`]: resumed from the latest checkpoint when one exists,
-//!    skipped when it is already at the step budget;
+//! [`run_ablation`] does, per seed and variant, resumably:
+//! 1. derive the configuration ([`variant_config`] of the base at that seed) and train it
+//!    into `OUT/seed-K/<slug>/` through [`crate::train::run`]: resumed from the latest
+//!    checkpoint when one exists, skipped when it is already at the step budget;
 //! 2. evaluate the final checkpoint on every evaluation set with the training-time path
 //!    ([`crate::eval::Method::Training`], the only path the baselines have), and the Ours
 //!    variants also with the paper's test-time path ([`anchorreg::registrar::Registrar`]);
-//!    results are cached in `OUT/<slug>/eval/` by checkpoint step and pair list.
+//!    results are cached in `OUT/seed-K/<slug>/eval/` by checkpoint step and pair list.
+//!
+//! A run directory keeps its `steps.jsonl`, `config.toml` and `eval/` beside its
+//! checkpoints; with the checkpoints removed it is a recorded run, which the table still
+//! reads (so the table can build up over several machines, each committing its runs'
+//! records).
 //!
 //! The evaluation sets are a held-out rendered set (written once to `OUT/heldout/` in the
-//! layout of `anchorreg-render`, scene seeds disjoint from the training scenes', pairs
-//! `frames[::gap]`) and, optionally, real sequences (sliding pairs). The tables go to
+//! layout of `anchorreg-render` from the base configuration's seed, whatever the training
+//! seeds; scene seeds disjoint from the training scenes', pairs `frames[::gap]`) and,
+//! optionally, real sequences (sliding pairs). The tables ([`table`]) go to
 //! `OUT/ablation.md` and `OUT/ablation.json`, with the identity pose and any merged
 //! reference summaries (the classical peers') as reference rows.
+
+pub mod table;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -31,10 +41,14 @@ use anchorreg_rgbd::sampling::{sliding_pairs, urr_test_pairs};
 use anchorreg_rgbd::writer::{RenderManifest, SceneEntry, SequenceWriter};
 use serde::{Deserialize, Serialize};
 
+pub use table::{
+    AblationReport, AblationRow, AblationTable, Comparison, TrainedRun, comparisons, markdown,
+};
+
 use crate::TrainerError;
 use crate::config::{Components, Method, TrainConfig};
 use crate::eval::{
-    self, EvalSummary, PairRecord, evaluate_pair, load_model, merge_summaries, summarize_records,
+    self, PairRecord, evaluate_pair, load_model, merge_summaries, summarize_records,
 };
 use anchorreg::registrar::{Registrar, RegistrarConfig};
 use anchorreg_rgbd::writer::write_atomic;
@@ -45,16 +59,15 @@ use crate::train::log::read_steps;
 use crate::train::{TrainRunOptions, run};
 use anchorreg_rgbd::loaders::discover::open_dataset;
 
-/// Default training steps per variant: about 4 minutes of the CPU preset on 2 idle cores
-/// (about 2 s per full step, about 1 s during the anchor warm-up), so that the nine
-/// variants and their evaluation fit in about an hour.
-pub const DEFAULT_STEPS: usize = 120;
-/// Default anchor warm-up of the ablation runs, shortened from the CPU preset's 50 (which
-/// would leave little more than half of the budget to the full pipeline; 20 leaves 100
-/// steps).
-pub const DEFAULT_WARMUP: usize = 20;
-/// Checkpoint interval of the ablation runs.
-pub const CHECKPOINT_EVERY: usize = 25;
+/// Default training steps per variant: about 20 minutes of an Ours variant of the CPU
+/// preset on 2 idle cores (about 3 s per full step), a minute or two of the SyncMatch rows.
+/// 120 steps (the first table) left the SC, DE and PE rows within noise of each other.
+pub const DEFAULT_STEPS: usize = 400;
+/// Default anchor warm-up of the ablation runs: the CPU preset's 50, which leaves 350 of
+/// the 400 steps to the full pipeline.
+pub const DEFAULT_WARMUP: usize = 50;
+/// Checkpoint interval of the ablation runs (fixed, so that a budget may grow on resume).
+pub const CHECKPOINT_EVERY: usize = 50;
 /// Salt of the held-out scene seeds (the training scenes use `scene_seed(seed, i)`).
 const HELDOUT_SALT: u64 = 0xAB1A_7E00_0000_0001;
 
@@ -143,6 +156,15 @@ pub const VARIANTS: [Variant; 9] = [
     },
 ];
 
+/// SyncM trained for as many seconds as Ours at the same seed (its step budget from
+/// [`EqualTimeBudget`]).
+pub const SYNCM_EQUAL_TIME: Variant = Variant {
+    name: "SyncM (equal time)",
+    slug: "syncm-equal-time",
+    method: Method::SyncMatch,
+    components: without(false, true, true, true),
+};
+
 /// The variant named `key` (its slug or its table name, case-insensitive).
 pub fn variant(key: &str) -> Result<Variant, TrainerError> {
     VARIANTS
@@ -226,6 +248,11 @@ pub struct AblationOptions {
     pub test_time: bool,
     /// Where the networks train and run.
     pub device: tch::Device,
+    /// Training seeds (every variant trains once per seed; empty: the base's seed).
+    pub seeds: Vec<u64>,
+    /// Also train SyncM for as long as Ours trained at the same seed (the
+    /// [`SYNCM_EQUAL_TIME`] row; needs the `ours` and `syncm` variants, in that order).
+    pub equal_time: bool,
 }
 
 /// Training of one variant as it stands.
@@ -237,53 +264,9 @@ pub struct TrainedVariant {
     pub skipped: usize,
     /// Seconds of all logged steps (the training cost).
     pub train_seconds: f64,
-    /// The checkpoint evaluated.
-    pub checkpoint: PathBuf,
-}
-
-/// One row of a table.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct AblationRow {
-    /// The variant's table name (or the reference's method name).
-    pub variant: String,
-    /// `training` or `test-time` for a variant, `reference` for a reference row.
-    pub path: String,
-    /// The scores.
-    pub summary: EvalSummary,
-}
-
-/// One evaluation set's tables.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct AblationTable {
-    /// The set's name.
-    pub dataset: String,
-    /// How its pairs were chosen.
-    pub protocol: String,
-    /// Pairs.
-    pub pairs: usize,
-    /// Rows: variants (training path), variants (test-time path), references.
-    pub rows: Vec<AblationRow>,
-    /// Notes on merged references.
-    pub notes: Vec<String>,
-}
-
-/// Everything `OUT/ablation.json` holds.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct AblationReport {
-    /// Format tag.
-    pub schema: String,
-    /// Training steps per variant.
-    pub steps: usize,
-    /// Anchor warm-up steps.
-    pub warmup: usize,
-    /// The base configuration's seed.
-    pub seed: u64,
-    /// The held-out set.
-    pub heldout: HeldoutSpec,
-    /// Per variant (table name) its training.
-    pub training: Vec<(String, TrainedVariant)>,
-    /// The tables.
-    pub tables: Vec<AblationTable>,
+    /// The checkpoint evaluated (`None` for a recorded run: its log and evaluations kept,
+    /// its checkpoints not).
+    pub checkpoint: Option<PathBuf>,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainerError + '_ {
@@ -463,6 +446,7 @@ impl PairSet {
 }
 
 /// A cached evaluation of one checkpoint on one set by one path.
+/// A cached evaluation of one checkpoint on one set by one path.
 #[derive(Serialize, Deserialize)]
 struct CachedEval {
     step: usize,
@@ -470,43 +454,65 @@ struct CachedEval {
     records: Vec<PairRecord>,
 }
 
-fn cached_records(
+/// The records cached at `path` for checkpoint `step` and pair-list `key`, if there are.
+fn read_cached(path: &Path, step: usize, key: &str) -> Option<Vec<PairRecord>> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let cached = serde_json::from_str::<CachedEval>(&text).ok()?;
+    (cached.step == step && cached.key == key).then_some(cached.records)
+}
+
+fn write_cached(
     path: &Path,
     step: usize,
     key: &str,
-    compute: impl FnOnce() -> Result<Vec<PairRecord>, TrainerError>,
-) -> Result<Vec<PairRecord>, TrainerError> {
-    if let Ok(text) = std::fs::read_to_string(path)
-        && let Ok(cached) = serde_json::from_str::<CachedEval>(&text)
-        && cached.step == step
-        && cached.key == key
-    {
-        return Ok(cached.records);
-    }
-    let records = compute()?;
+    records: &[PairRecord],
+) -> Result<(), TrainerError> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).map_err(io(parent))?;
     }
     let cached = CachedEval {
         step,
         key: key.to_string(),
-        records,
+        records: records.to_vec(),
     };
     let json = serde_json::to_string(&cached).map_err(|e| TrainerError::Data {
         reason: format!("serializing {}: {e}", path.display()),
     })?;
     write_atomic(path, json.as_bytes())?;
-    Ok(cached.records)
+    Ok(())
+}
+
+/// What the steps log of `run_dir` records: `(steps, skipped, seconds)`, `None` without a
+/// log.
+fn logged_training(run_dir: &Path) -> Option<(usize, usize, f64)> {
+    let steps = read_steps(&run_dir.join("steps.jsonl")).ok()?;
+    let done = steps.iter().map(|s| s.step + 1).max().unwrap_or(0);
+    let skipped = steps.iter().filter(|s| s.skipped.is_some()).count();
+    let seconds = steps.iter().map(|s| s.seconds.total).sum();
+    Some((done, skipped, seconds))
 }
 
 /// Trains `config` in `run_dir` up to its step budget (resuming; nothing to do when the
-/// latest checkpoint is already there).
+/// latest checkpoint is already there). A run directory with no checkpoint whose steps log
+/// reaches the budget is a recorded run (its log and evaluations kept, its checkpoints
+/// not): it is not trained again, and is evaluated from its cached records only.
 fn train_variant(
     config: &TrainConfig,
     run_dir: &Path,
     device: tch::Device,
 ) -> Result<TrainedVariant, TrainerError> {
     let latest = checkpoint::latest(run_dir)?;
+    if latest.is_none()
+        && let Some((steps, skipped, train_seconds)) = logged_training(run_dir)
+        && steps >= config.optim.steps
+    {
+        return Ok(TrainedVariant {
+            steps,
+            skipped,
+            train_seconds,
+            checkpoint: None,
+        });
+    }
     let done = match &latest {
         Some(dir) => Some(checkpoint::read_state(dir)?.step),
         None => None,
@@ -536,21 +542,226 @@ fn train_variant(
         reason: format!("{} holds no checkpoint after training", run_dir.display()),
     })?;
     let state = checkpoint::read_state(&checkpoint)?;
-    let train_seconds = read_steps(&run_dir.join("steps.jsonl"))
-        .map(|steps| steps.iter().map(|s| s.seconds.total).sum())
-        .unwrap_or(0.0);
+    let train_seconds = logged_training(run_dir).map_or(0.0, |(_, _, s)| s);
     Ok(TrainedVariant {
         steps: state.step,
         skipped: state.skipped,
         train_seconds,
-        checkpoint,
+        checkpoint: Some(checkpoint),
     })
+}
+
+/// The step budget of the equal-time SyncMatch run, fixed when first computed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EqualTimeBudget {
+    /// Steps of the equal-time run.
+    pub steps: usize,
+    /// Seconds of the Ours run's logged steps.
+    pub ours_seconds: f64,
+    /// Median seconds of a step of the equal-steps SyncM run.
+    pub syncm_seconds_per_step: f64,
+}
+
+/// The budget of `dir`'s equal-time run: read from `dir/budget.json`, else
+/// `ceil(ours_seconds / median SyncM step)` (at least `min_steps`) written there, so that a
+/// resumed run keeps its budget whatever the machine's load is later. The median step
+/// time, not the mean, so that a step slowed by other work does not shorten the budget.
+fn equal_time_budget(
+    dir: &Path,
+    ours: &TrainedVariant,
+    syncm_dir: &Path,
+    min_steps: usize,
+) -> Result<EqualTimeBudget, TrainerError> {
+    let path = dir.join("budget.json");
+    if let Ok(text) = std::fs::read_to_string(&path) {
+        return serde_json::from_str(&text).map_err(|e| TrainerError::Data {
+            reason: format!("reading {}: {e}", path.display()),
+        });
+    }
+    let steps = read_steps(&syncm_dir.join("steps.jsonl"))?;
+    let seconds: Vec<f64> = steps.iter().map(|s| s.seconds.total).collect();
+    let per_step = anchorreg_geometry::metrics::median(&seconds);
+    if !(per_step.is_finite() && per_step > 0.0 && ours.train_seconds > 0.0) {
+        return Err(TrainerError::Data {
+            reason: format!(
+                "no equal-time budget from {} ({per_step} s a SyncM step) and {} s of Ours",
+                syncm_dir.display(),
+                ours.train_seconds
+            ),
+        });
+    }
+    let budget = EqualTimeBudget {
+        steps: ((ours.train_seconds / per_step).ceil() as usize).max(min_steps),
+        ours_seconds: ours.train_seconds,
+        syncm_seconds_per_step: per_step,
+    };
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let json = serde_json::to_string_pretty(&budget).map_err(|e| TrainerError::Data {
+        reason: format!("serializing {}: {e}", path.display()),
+    })?;
+    write_atomic(&path, json.as_bytes())?;
+    Ok(budget)
 }
 
 /// Trains and evaluates every variant of `options` and writes `OUT/ablation.md` and
 /// `OUT/ablation.json` (module docs). Returns the report.
 pub fn run_ablation(options: &AblationOptions) -> Result<AblationReport, TrainerError> {
     run_ablation_with_progress(options, &NoProgress)
+}
+
+/// The run directory of `slug` at `seed`.
+pub fn run_dir(out: &Path, seed: u64, slug: &str) -> PathBuf {
+    out.join(format!("seed-{seed}")).join(slug)
+}
+
+/// The base configuration at `seed`: the seed of initialization, clip order, augmentation
+/// and synthetic scenes. Synthetic scenes are read from `OUT/seed-K/train-scenes` where a
+/// complete set of that seed was rendered there, else generated in memory from the seed, so
+/// that a rendered set of another seed (the base's `synthetic_dir`) is never mixed in.
+fn seeded_base(options: &AblationOptions, seed: u64) -> TrainConfig {
+    let mut base = options.base.clone();
+    base.optim.seed = seed;
+    base.data.synthetic_dir = options
+        .out
+        .join(format!("seed-{seed}"))
+        .join("train-scenes")
+        .to_string_lossy()
+        .into_owned();
+    base
+}
+
+/// A loaded checkpoint: behind the test-time registrar (which owns the network) for the
+/// Ours variants, the bare network for the rest.
+struct LoadedVariant {
+    network: Result<Registrar, anchorreg_network::FeatureNetwork>,
+    config: TrainConfig,
+}
+
+fn not_loaded(dir: &Path) -> TrainerError {
+    TrainerError::Data {
+        reason: format!("the checkpoint of {} did not load", dir.display()),
+    }
+}
+
+/// Evaluation rows of one trained run on every set: `(training row, test-time row)`.
+type VariantRows = Vec<(AblationRow, Option<AblationRow>)>;
+
+/// Evaluates `trained` (variant `v` at `seed`, in `dir`) on every set, through the cache.
+/// The checkpoint is loaded only where a cached record is missing.
+#[allow(clippy::too_many_arguments)]
+fn evaluate_variant(
+    options: &AblationOptions,
+    sets: &[(PairSet, Vec<PathBuf>)],
+    v: &Variant,
+    seed: u64,
+    dir: &Path,
+    trained: &TrainedVariant,
+    registrar_config: &RegistrarConfig,
+    bar: &dyn Progress,
+) -> Result<VariantRows, TrainerError> {
+    let test_time = options.test_time && v.method == Method::Ours;
+    let mut loaded: Option<LoadedVariant> = None;
+    let load = |loaded: &mut Option<LoadedVariant>| -> Result<(), TrainerError> {
+        if loaded.is_some() {
+            return Ok(());
+        }
+        let checkpoint = trained
+            .checkpoint
+            .as_ref()
+            .ok_or_else(|| TrainerError::Data {
+                reason: format!(
+                    "{} records its training but holds no checkpoint and no cached evaluation \
+                 of every set; remove the directory to train it again",
+                    dir.display()
+                ),
+            })?;
+        let model = load_model(checkpoint, options.device)?;
+        *loaded = Some(LoadedVariant {
+            network: if test_time {
+                Ok(Registrar::new(model.net, registrar_config.clone()))
+            } else {
+                Err(model.net)
+            },
+            config: model.config,
+        });
+        Ok(())
+    };
+    let mut rows = Vec::new();
+    for (set, _) in sets {
+        let key = set.key();
+        let slug = set.name.replace(' ', "-");
+        bar.set_message(format!(
+            "evaluating {} (seed {seed}) on {}",
+            v.name, set.name
+        ));
+        let path = dir.join("eval").join(format!("{slug}-training.json"));
+        let records = match read_cached(&path, trained.steps, &key) {
+            Some(records) => records,
+            None => {
+                load(&mut loaded)?;
+                let Some(model) = &loaded else {
+                    return Err(not_loaded(dir));
+                };
+                // Borrowed for the training path only: the test-time path locks it.
+                let guard;
+                let net: &anchorreg_network::FeatureNetwork = match &model.network {
+                    Ok(r) => {
+                        guard = r.network();
+                        &guard
+                    }
+                    Err(n) => n,
+                };
+                let records = set.evaluate(&eval::Method::Training {
+                    net,
+                    config: &model.config,
+                })?;
+                write_cached(&path, trained.steps, &key, &records)?;
+                records
+            }
+        };
+        let training = AblationRow {
+            variant: v.name.to_string(),
+            path: "training".into(),
+            seed: Some(seed),
+            summary: summarize_records(v.name, &records)?,
+        };
+        bar.inc(1);
+        let mut test_time_row = None;
+        if test_time {
+            bar.set_message(format!(
+                "evaluating {} (seed {seed}, test-time) on {}",
+                v.name, set.name
+            ));
+            // The test-time settings are part of what the cached rows measured.
+            let key = format!("{key}|{registrar_config:?}");
+            let path = dir.join("eval").join(format!("{slug}-test-time.json"));
+            let records = match read_cached(&path, trained.steps, &key) {
+                Some(records) => records,
+                None => {
+                    load(&mut loaded)?;
+                    let Some(LoadedVariant {
+                        network: Ok(registrar),
+                        ..
+                    }) = &loaded
+                    else {
+                        return Err(not_loaded(dir));
+                    };
+                    let records = set.evaluate(&eval::Method::Registrar(registrar))?;
+                    write_cached(&path, trained.steps, &key, &records)?;
+                    records
+                }
+            };
+            test_time_row = Some(AblationRow {
+                variant: v.name.to_string(),
+                path: "test-time".into(),
+                seed: Some(seed),
+                summary: summarize_records(v.name, &records)?,
+            });
+            bar.inc(1);
+        }
+        rows.push((training, test_time_row));
+    }
+    Ok(rows)
 }
 
 /// As [`run_ablation`], reporting each variant's training and evaluation to `progress`.
@@ -562,6 +773,19 @@ pub fn run_ablation_with_progress(
     if options.steps == 0 {
         return Err(TrainerError::Config {
             reason: "the ablation needs at least one training step per variant".into(),
+        });
+    }
+    let seeds = if options.seeds.is_empty() {
+        vec![options.base.optim.seed]
+    } else {
+        options.seeds.clone()
+    };
+    let has = |slug: &str| options.variants.iter().any(|v| v.slug == slug);
+    if options.equal_time && !(has("ours") && has("syncm")) {
+        return Err(TrainerError::Config {
+            reason: "the equal-time row needs the `ours` and `syncm` variants: it trains SyncM \
+                     for as long as Ours trained"
+                .into(),
         });
     }
     let out = &options.out;
@@ -595,94 +819,97 @@ pub fn run_ablation_with_progress(
         .iter()
         .filter(|v| v.method == Method::Ours)
         .count();
-    let paths_per_set = options.variants.len() + if options.test_time { ours_count } else { 0 };
+    let paths_per_set = options.variants.len()
+        + usize::from(options.equal_time)
+        + if options.test_time { ours_count } else { 0 };
+    let runs_per_seed = options.variants.len() + usize::from(options.equal_time);
     let bar = progress;
-    bar.set_length((options.variants.len() + sets.len() * paths_per_set) as u64);
+    bar.set_length((seeds.len() * (runs_per_seed + sets.len() * paths_per_set)) as u64);
 
+    let registrar_config = RegistrarConfig {
+        max_depth: options.base.data.max_depth,
+        ..ablation_registrar_config(size)
+    };
     let mut training = Vec::new();
     let mut variant_rows: Vec<Vec<AblationRow>> = vec![Vec::new(); sets.len()];
     let mut test_time_rows: Vec<Vec<AblationRow>> = vec![Vec::new(); sets.len()];
-    for v in &options.variants {
-        let config = variant_config(&options.base, v, options.steps, options.warmup);
-        let run_dir = out.join(v.slug);
-        bar.set_message(format!("training {} ({} steps)", v.name, options.steps));
-        let clock = Instant::now();
-        let trained = train_variant(&config, &run_dir, options.device)?;
-        bar.println(format!(
-            "{}: {} steps ({} skipped), {:.0} s of training in total, {:.0} s now",
-            v.name,
-            trained.steps,
-            trained.skipped,
-            trained.train_seconds,
-            clock.elapsed().as_secs_f64()
-        ));
-        bar.inc(1);
-        let model = load_model(&trained.checkpoint, options.device)?;
-        let trained_config = model.config;
-        // The registrar owns the network when there is one; the training path borrows it.
-        let holder: Result<Registrar, anchorreg_network::FeatureNetwork> =
-            if options.test_time && v.method == Method::Ours {
-                Ok(Registrar::new(
-                    model.net,
-                    RegistrarConfig {
-                        max_depth: config.data.max_depth,
-                        ..ablation_registrar_config(size)
-                    },
-                ))
-            } else {
-                Err(model.net)
-            };
-        let registrar = holder.as_ref().ok();
-        for (k, (set, _)) in sets.iter().enumerate() {
-            let key = set.key();
-            let slug = set.name.replace(' ', "-");
-            bar.set_message(format!("evaluating {} on {}", v.name, set.name));
-            let records = {
-                // Borrowed for the training path only: the test-time path below locks it.
-                let guard;
-                let net: &anchorreg_network::FeatureNetwork = match &holder {
-                    Ok(r) => {
-                        guard = r.network();
-                        &guard
-                    }
-                    Err(n) => n,
-                };
-                cached_records(
-                    &run_dir.join("eval").join(format!("{slug}-training.json")),
-                    trained.steps,
-                    &key,
-                    || {
-                        set.evaluate(&eval::Method::Training {
-                            net,
-                            config: &trained_config,
-                        })
-                    },
-                )?
-            };
-            variant_rows[k].push(AblationRow {
-                variant: v.name.to_string(),
-                path: "training".into(),
-                summary: summarize_records(v.name, &records)?,
-            });
+    for &seed in &seeds {
+        let base = seeded_base(options, seed);
+        let mut jobs: Vec<(Variant, usize)> = options
+            .variants
+            .iter()
+            .map(|v| (*v, options.steps))
+            .collect();
+        let mut k = 0;
+        while k < jobs.len() {
+            let (v, steps) = jobs[k];
+            k += 1;
+            let config = variant_config(&base, &v, steps, options.warmup);
+            let dir = run_dir(out, seed, v.slug);
+            bar.set_message(format!("training {} (seed {seed}, {steps} steps)", v.name));
+            let clock = Instant::now();
+            let trained = train_variant(&config, &dir, options.device)?;
+            bar.println(format!(
+                "{} (seed {seed}): {} steps ({} skipped), {:.0} s of training in total, {:.0} s \
+                 now",
+                v.name,
+                trained.steps,
+                trained.skipped,
+                trained.train_seconds,
+                clock.elapsed().as_secs_f64()
+            ));
             bar.inc(1);
-            if let Some(r) = registrar {
-                bar.set_message(format!("evaluating {} (test-time) on {}", v.name, set.name));
-                let records = cached_records(
-                    &run_dir.join("eval").join(format!("{slug}-test-time.json")),
-                    trained.steps,
-                    // The test-time settings are part of what the cached rows measured.
-                    &format!("{key}|{:?}", r.config()),
-                    || set.evaluate(&eval::Method::Registrar(r)),
-                )?;
-                test_time_rows[k].push(AblationRow {
-                    variant: v.name.to_string(),
-                    path: "test-time".into(),
-                    summary: summarize_records(v.name, &records)?,
-                });
-                bar.inc(1);
+            let rows = evaluate_variant(
+                options,
+                &sets,
+                &v,
+                seed,
+                &dir,
+                &trained,
+                &registrar_config,
+                bar,
+            )?;
+            for (s, (training_row, test_time_row)) in rows.into_iter().enumerate() {
+                variant_rows[s].push(training_row);
+                test_time_rows[s].extend(test_time_row);
             }
+            if options.equal_time && v.slug == "ours" {
+                training.push(TrainedRun {
+                    variant: v.name.to_string(),
+                    seed,
+                    trained: trained.clone(),
+                });
+                continue;
+            }
+            if options.equal_time && v.slug == "syncm" {
+                let ours = training
+                    .iter()
+                    .rev()
+                    .find(|r: &&TrainedRun| r.seed == seed && r.variant == "Ours")
+                    .map(|r| r.trained.clone());
+                if let Some(ours) = ours {
+                    let budget = equal_time_budget(
+                        &run_dir(out, seed, SYNCM_EQUAL_TIME.slug),
+                        &ours,
+                        &dir,
+                        options.steps,
+                    )?;
+                    bar.println(format!(
+                        "{} (seed {seed}): {} steps ({:.0} s of Ours at {:.3} s a SyncM step)",
+                        SYNCM_EQUAL_TIME.name,
+                        budget.steps,
+                        budget.ours_seconds,
+                        budget.syncm_seconds_per_step
+                    ));
+                    jobs.push((SYNCM_EQUAL_TIME, budget.steps));
+                }
+            }
+            training.push(TrainedRun {
+                variant: v.name.to_string(),
+                seed,
+                trained,
+            });
         }
-        training.push((v.name.to_string(), trained));
     }
     bar.finish();
 
@@ -700,9 +927,19 @@ pub fn run_ablation_with_progress(
         }
         let mut rows = std::mem::take(&mut variant_rows[k]);
         rows.append(&mut test_time_rows[k]);
+        // Table order: variants (then seeds) as given, each path together.
+        let order = |name: &str| {
+            options
+                .variants
+                .iter()
+                .position(|v| v.name == name)
+                .unwrap_or(options.variants.len())
+        };
+        rows.sort_by_key(|r| (r.path != "training", order(&r.variant), r.seed));
         rows.extend(reference.into_iter().map(|s| AblationRow {
             variant: s.method.clone(),
             path: "reference".into(),
+            seed: None,
             summary: s,
         }));
         tables.push(AblationTable {
@@ -714,10 +951,10 @@ pub fn run_ablation_with_progress(
         });
     }
     let report = AblationReport {
-        schema: "anchorreg-ablation/1".into(),
+        schema: "anchorreg-ablation/2".into(),
         steps: options.steps,
         warmup: options.warmup,
-        seed: options.base.optim.seed,
+        seeds,
         heldout: options.heldout.clone(),
         training,
         tables,
@@ -729,72 +966,6 @@ pub fn run_ablation_with_progress(
     write_atomic(&out.join("ablation.md"), markdown(&report).as_bytes())?;
     Ok(report)
 }
-
-fn percent(s: &anchorreg_geometry::metrics::ErrorSummary, k: usize) -> String {
-    s.accuracy
-        .get(k)
-        .map_or("-".into(), |a| format!("{:.1}", a.percent))
-}
-
-/// The tables in the paper's ablation layout: rotation accuracy at 5/10/45 degrees, mean
-/// and median error; translation accuracy at 5/10/25 cm, mean and median; one table per
-/// evaluation set, the variants by the training-time path, then the Ours variants by the
-/// test-time path, then the reference rows.
-pub fn markdown(report: &AblationReport) -> String {
-    let mut out = format!(
-        "Ablation: {} training steps per variant (anchor warm-up {}), seed {}.\n",
-        report.steps, report.warmup, report.seed
-    );
-    for table in &report.tables {
-        out.push_str(&format!(
-            "\n### {} ({}, {} pairs)\n\n",
-            table.dataset, table.protocol, table.pairs
-        ));
-        out.push_str(
-            "| variant | path | fail | R 5° | R 10° | R 45° | R mean | R med | t 5 cm | t 10 cm | \
-             t 25 cm | t mean | t med |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
-        );
-        for row in &table.rows {
-            let (r, t) = (
-                &row.summary.pose.rotation_deg,
-                &row.summary.pose.translation_cm,
-            );
-            out.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {} | {} | {} | {:.2} | {:.2} |\n",
-                row.variant,
-                row.path,
-                row.summary.failures,
-                percent(r, 0),
-                percent(r, 1),
-                percent(r, 2),
-                r.mean,
-                r.median,
-                percent(t, 0),
-                percent(t, 1),
-                percent(t, 2),
-                t.mean,
-                t.median,
-            ));
-        }
-        for note in &table.notes {
-            out.push_str(&format!("\n{note}"));
-        }
-        if !table.notes.is_empty() {
-            out.push('\n');
-        }
-    }
-    if !report.training.is_empty() {
-        out.push_str("\n| variant | steps | skipped | training s |\n|---|---|---|---|\n");
-        for (name, t) in &report.training {
-            out.push_str(&format!(
-                "| {name} | {} | {} | {:.0} |\n",
-                t.steps, t.skipped, t.train_seconds
-            ));
-        }
-    }
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
