@@ -1,13 +1,13 @@
 //! SyncMatch (El Banani et al. 2023) and two of the paper's module swaps on it.
 //!
-//! - **SyncMatch**: unit descriptors of `Z` (the fine head over the full-map attention at
-//!   1/2 resolution, distance embedding off), nearest neighbours between every pair of
-//!   views by cosine similarity with Lowe-ratio weights `w = 1 - d_1 / d_2`, the top-K
-//!   per pair, weighted Procrustes on randomized subsets (the subset whose solution has
-//!   the lowest weighted median residual over all matches wins, no inlier threshold;
-//!   the better half of the matches under it gives the differentiable fit),
-//!   transformation synchronization, and the weighted registration loss of the matches
-//!   under the synchronized poses.
+//! - **SyncMatch**: unit descriptors of `Z` (the fine head over the attention at 1/2
+//!   resolution, queries at the matched pixels only, distance embedding off), nearest
+//!   neighbours between every pair of views by cosine similarity with Lowe-ratio weights
+//!   `w = 1 - d_1 / d_2`, the top-K per pair, weighted Procrustes on randomized subsets
+//!   (the subset whose solution has the lowest weighted median residual over all matches
+//!   wins, no inlier threshold; the better half of the matches under it gives the
+//!   differentiable fit), transformation synchronization, and the weighted registration
+//!   loss of the matches under the synchronized poses.
 //! - **SyncMatch+PE**: the same matches; the paper's pose block (Kabsch, GRU update with
 //!   the SE(3) retraction, one synchronization step) iterated, sequence-weighted loss.
 //! - **SyncMatch+GC**: a first SyncMatch pass gives the poses; every candidate pair is
@@ -57,15 +57,22 @@ pub fn sample_pixels(grid: &PointGrid, max: usize) -> Vec<usize> {
     }
 }
 
-/// Unit descriptors of `Z` on the 1/2-resolution grid with the distance embedding off,
-/// `[V, D, h * w]`. A network built with the embedding gets no valid anchor, which its
-/// attention turns into a zero embedding.
-pub fn plain_descriptors(
+/// Unit descriptors of `Z` at the flat pixels `pixels[v]` of each view's 1/2-resolution
+/// grid with the distance embedding off, `[P_v, D]` per view. Only the rows matched are
+/// attended ([`FeatureNetwork::refine_at`]: queries at those pixels, keys everywhere), the
+/// same values as the full map's rows at a fraction of the cost. A network built with the
+/// embedding gets no valid anchor, which its attention turns into a zero embedding.
+pub fn plain_descriptors_at(
     net: &FeatureNetwork,
     clip: &PreparedClip,
     features: &Tensor,
-) -> Result<Tensor, TrainerError> {
-    let fine = if net.attention().uses_distance_embedding() {
+    pixels: &[Vec<usize>],
+) -> Result<Vec<Tensor>, TrainerError> {
+    let pixels: Vec<Vec<i64>> = pixels
+        .iter()
+        .map(|list| list.iter().map(|&p| p as i64).collect())
+        .collect();
+    let rows = if net.attention().uses_distance_embedding() {
         let views = clip.views() as i64;
         let anchors = Tensor::zeros([views, 1, 3], (Kind::Float, net.device()));
         let anchor_valid = Tensor::zeros([views, 1], (Kind::Bool, net.device()));
@@ -75,13 +82,13 @@ pub fn plain_descriptors(
             anchors: &anchors,
             anchor_valid: Some(&anchor_valid),
         };
-        net.refine(features, Some(&geometry))?
+        net.refine_at(features, Some(&geometry), &pixels)?
     } else {
-        net.refine(features, None)?
+        net.refine_at(features, None, &pixels)?
     };
-    let descriptors = net.fine_descriptors(&fine)?;
-    let size = descriptors.size();
-    Ok(descriptors.view([size[0], size[1], -1]))
+    rows.iter()
+        .map(|r| Ok(net.fine_row_descriptors(r)?))
+        .collect()
 }
 
 /// The sampled pixels and their descriptors `[N, D]` of every view.
@@ -91,9 +98,13 @@ struct Views {
 }
 
 impl Views {
-    fn new(clip: &PreparedClip, flat: &Tensor) -> Result<Self, TrainerError> {
+    /// The sampled pixels of every view ([`sample_pixels`]) and their descriptors.
+    fn new(
+        net: &FeatureNetwork,
+        clip: &PreparedClip,
+        features: &Tensor,
+    ) -> Result<Self, TrainerError> {
         let mut pixels = Vec::new();
-        let mut descriptors = Vec::new();
         for (v, grid) in clip.half.iter().enumerate() {
             let picked = sample_pixels(grid, MAX_MATCH_POINTS);
             if picked.len() < 3 {
@@ -105,11 +116,9 @@ impl Views {
                     ),
                 });
             }
-            let index = Tensor::from_slice(&picked.iter().map(|&p| p as i64).collect::<Vec<_>>())
-                .to_device(flat.device());
-            descriptors.push(flat.get(v as i64).index_select(1, &index).transpose(0, 1));
             pixels.push(picked);
         }
+        let descriptors = plain_descriptors_at(net, clip, features, &pixels)?;
         Ok(Self {
             pixels,
             descriptors,
@@ -373,8 +382,7 @@ pub fn forward(
 
     let clock = Instant::now();
     let backbone = net.extract(&clip.images, train)?;
-    let flat = plain_descriptors(net, clip, &backbone.features)?;
-    let sampled = Views::new(clip, &flat)?;
+    let sampled = Views::new(net, clip, &backbone.features)?;
     times.features += clock.elapsed().as_secs_f64();
 
     let clock = Instant::now();

@@ -295,7 +295,7 @@ mod modes {
              relative, under the floor {GEOMETRY_FLOOR}"
         );
         // SyncMatch matches descriptors with the distance embedding off
-        // (`plain_descriptors`): the same weights without the embedding give the same
+        // (`plain_descriptors_at`): the same weights without the embedding give the same
         // loss (measured: exactly the same).
         let plain_net = without_embedding_like(&net);
         assert!(net.attention().uses_distance_embedding());
