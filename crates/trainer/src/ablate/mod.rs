@@ -678,7 +678,7 @@ fn evaluate_variant(
         let model = load_model(checkpoint, options.device)?;
         *loaded = Some(LoadedVariant {
             network: if test_time {
-                Ok(Registrar::new(model.net, registrar_config.clone()))
+                Ok(Registrar::new(model.net, *registrar_config))
             } else {
                 Err(model.net)
             },
