@@ -238,8 +238,8 @@ pub fn aggregate(table: &AblationTable) -> Vec<AggregatedRow> {
         .collect()
 }
 
-/// An ordering the paper reports: `better` (by `better_path`) ahead of `worse` (by the
-/// training-time path, the only one every variant has).
+/// An ordering the paper reports: `better` (by `better_path`) ahead of `worse` (by
+/// `worse_path`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PaperOrdering {
     /// The row the paper finds better.
@@ -248,41 +248,58 @@ pub struct PaperOrdering {
     pub better_path: &'static str,
     /// The row the paper finds worse.
     pub worse: &'static str,
+    /// Its path.
+    pub worse_path: &'static str,
 }
 
-const fn ordering(
-    better: &'static str,
-    better_path: &'static str,
-    worse: &'static str,
-) -> PaperOrdering {
+const fn on_path(better: &'static str, worse: &'static str, path: &'static str) -> PaperOrdering {
     PaperOrdering {
         better,
-        better_path,
+        better_path: path,
         worse,
+        worse_path: path,
+    }
+}
+
+const fn against_syncmatch(ours_path: &'static str, worse: &'static str) -> PaperOrdering {
+    PaperOrdering {
+        better: "Ours",
+        better_path: ours_path,
+        worse,
+        worse_path: "training",
     }
 }
 
 /// The orderings of the paper's ablation table (Table "Registration Ablation And Addition
 /// Analysis"): the full method ahead of every removal, GC's removal costing most, then
-/// SC's; Ours ahead of SyncMatch (by either of Ours' paths, and against SyncMatch trained
+/// SC's, on the training-time path (where SC, GC and PE act) and on the test-time path
+/// (where the variants differ only by the features they trained); Ours ahead of SyncMatch
+/// (by either of Ours' paths against SyncMatch's only one, and against SyncMatch trained
 /// for the same wall-clock time); each addition ahead of SyncM, and DE+SC ahead of GC.
-pub const PAPER_ORDERINGS: [PaperOrdering; 16] = [
-    ordering("Ours", "training", "Ours-DE"),
-    ordering("Ours", "training", "Ours-SC"),
-    ordering("Ours", "training", "Ours-GC"),
-    ordering("Ours", "training", "Ours-PE"),
-    ordering("Ours-SC", "training", "Ours-GC"),
-    ordering("Ours-DE", "training", "Ours-SC"),
-    ordering("Ours-PE", "training", "Ours-SC"),
-    ordering("Ours", "training", "SyncM"),
-    ordering("Ours", "test-time", "SyncM"),
-    ordering("Ours", "training", super::SYNCM_EQUAL_TIME.name),
-    ordering("Ours", "test-time", super::SYNCM_EQUAL_TIME.name),
-    ordering("SyncM+PE", "training", "SyncM"),
-    ordering("SyncM+GC", "training", "SyncM"),
-    ordering("SyncM+DE+SC", "training", "SyncM"),
-    ordering("SyncM+DE+SC", "training", "SyncM+GC"),
-    ordering("SyncM+GC", "training", "SyncM+PE"),
+pub const PAPER_ORDERINGS: [PaperOrdering; 23] = [
+    on_path("Ours", "Ours-DE", "training"),
+    on_path("Ours", "Ours-SC", "training"),
+    on_path("Ours", "Ours-GC", "training"),
+    on_path("Ours", "Ours-PE", "training"),
+    on_path("Ours-SC", "Ours-GC", "training"),
+    on_path("Ours-DE", "Ours-SC", "training"),
+    on_path("Ours-PE", "Ours-SC", "training"),
+    on_path("Ours", "Ours-DE", "test-time"),
+    on_path("Ours", "Ours-SC", "test-time"),
+    on_path("Ours", "Ours-GC", "test-time"),
+    on_path("Ours", "Ours-PE", "test-time"),
+    on_path("Ours-SC", "Ours-GC", "test-time"),
+    on_path("Ours-DE", "Ours-SC", "test-time"),
+    on_path("Ours-PE", "Ours-SC", "test-time"),
+    against_syncmatch("training", "SyncM"),
+    against_syncmatch("test-time", "SyncM"),
+    against_syncmatch("training", super::SYNCM_EQUAL_TIME.name),
+    against_syncmatch("test-time", super::SYNCM_EQUAL_TIME.name),
+    on_path("SyncM+PE", "SyncM", "training"),
+    on_path("SyncM+GC", "SyncM", "training"),
+    on_path("SyncM+DE+SC", "SyncM", "training"),
+    on_path("SyncM+DE+SC", "SyncM+GC", "training"),
+    on_path("SyncM+GC", "SyncM+PE", "training"),
 ];
 
 /// One metric of a [`Comparison`].
@@ -326,7 +343,7 @@ pub fn comparisons(report: &AblationReport) -> Vec<Comparison> {
         };
         for o in PAPER_ORDERINGS {
             let (Some(better), Some(worse)) =
-                (find(o.better, o.better_path), find(o.worse, "training"))
+                (find(o.better, o.better_path), find(o.worse, o.worse_path))
             else {
                 continue;
             };
@@ -455,10 +472,11 @@ pub fn markdown(report: &AblationReport) -> String {
                 .join(" | ");
             let reproduced = c.gaps.iter().filter(|g| g.reproduced()).count();
             out.push_str(&format!(
-                "| {} ({}) | {} | {} | {} | {cells} | {reproduced} of {} |\n",
+                "| {} ({}) | {} ({}) | {} | {} | {cells} | {reproduced} of {} |\n",
                 c.ordering.better,
                 c.ordering.better_path,
                 c.ordering.worse,
+                c.ordering.worse_path,
                 c.dataset,
                 c.seeds,
                 c.gaps.len()

@@ -196,7 +196,7 @@ fn seeds_spread_the_table_and_a_recorded_run_needs_no_checkpoint() {
     let md = std::fs::read_to_string(out.join("ablation.md")).unwrap();
     assert!(md.contains("| Ours | training | 2 | "), "{md}");
     assert!(
-        md.contains("| Ours (training) | SyncM (equal time) |"),
+        md.contains("| Ours (training) | SyncM (equal time) (training) |"),
         "{md}"
     );
     assert!(md.contains("seeds 0, 1"), "{md}");
