@@ -873,24 +873,20 @@ pub fn run_ablation_with_progress(
                 variant_rows[s].push(training_row);
                 test_time_rows[s].extend(test_time_row);
             }
-            if options.equal_time && v.slug == "ours" {
-                training.push(TrainedRun {
-                    variant: v.name.to_string(),
-                    seed,
-                    trained: trained.clone(),
-                });
-                continue;
-            }
+            training.push(TrainedRun {
+                variant: v.name.to_string(),
+                seed,
+                trained,
+            });
             if options.equal_time && v.slug == "syncm" {
                 let ours = training
                     .iter()
-                    .rev()
-                    .find(|r: &&TrainedRun| r.seed == seed && r.variant == "Ours")
-                    .map(|r| r.trained.clone());
+                    .find(|r| r.seed == seed && r.variant == "Ours")
+                    .map(|r| &r.trained);
                 if let Some(ours) = ours {
                     let budget = equal_time_budget(
                         &run_dir(out, seed, SYNCM_EQUAL_TIME.slug),
-                        &ours,
+                        ours,
                         &dir,
                         options.steps,
                     )?;
@@ -904,11 +900,6 @@ pub fn run_ablation_with_progress(
                     jobs.push((SYNCM_EQUAL_TIME, budget.steps));
                 }
             }
-            training.push(TrainedRun {
-                variant: v.name.to_string(),
-                seed,
-                trained,
-            });
         }
     }
     bar.finish();

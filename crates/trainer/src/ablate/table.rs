@@ -138,10 +138,6 @@ impl Metric {
             Metric::TranslationMedian => t.median,
         }
     }
-
-    fn is_accuracy(self) -> bool {
-        self.higher_is_better()
-    }
 }
 
 /// A metric over the seeds of one variant.
@@ -377,7 +373,7 @@ fn cell(stats: &SeedStats, metric: Metric) -> String {
     if stats.mean.is_nan() {
         return "-".into();
     }
-    let digits = if metric.is_accuracy() { 1 } else { 2 };
+    let digits = if metric.higher_is_better() { 1 } else { 2 };
     if stats.count < 2 {
         format!("{:.*}", digits, stats.mean)
     } else {
@@ -458,7 +454,7 @@ pub fn markdown(report: &AblationReport) -> String {
                 .iter()
                 .zip(DECIDING)
                 .map(|(g, (m, _))| {
-                    let digits = if m.is_accuracy() { 1 } else { 2 };
+                    let digits = if m.higher_is_better() { 1 } else { 2 };
                     format!(
                         "{:+.*} / {:.*}{}",
                         digits,
