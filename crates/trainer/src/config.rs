@@ -414,7 +414,7 @@ impl TrainConfig {
                 cycle_weight: 0.1,
                 cycle_probes: 0,
                 attention: AttentionKernel::Softmax,
-                pose_update: PoseUpdateForm::Paper,
+                pose_update: PoseUpdateForm::KabschRetraction,
                 anchors: AnchorConfig::paper(),
             },
             optim: OptimConfig {

@@ -358,17 +358,23 @@ pub fn kabsch_pose(tape: &mut Tape, pair: &PairMatch) -> Result<(Tensor, Tensor)
     Ok((r, t))
 }
 
-/// Where the GRU's update `xi` is applied (paper, Pose Estimation: `T^{t+1} = T^t Exp(dT)`).
+/// Where the GRU's update `xi` is applied (paper, Iterative Pose Refinement:
+/// `T^{t+1} = T^t Exp(dT)`). The paper leaves open what `T^t` is: the section first obtains
+/// "the transformation update" `dT*` by weighted Kabsch, then retracts by the GRU's twist.
+/// The two readings are the two variants; docs/method.md compares them by training.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PoseUpdateForm {
-    /// The paper's update of the running pose, `T^{t+1} = T^t Exp(xi)`: the weighted-Kabsch
-    /// estimate enters only as the GRU's observation (its twist `delta_K` relative to
-    /// `T^t` and the correspondences' residuals under `T^t`).
-    #[default]
+    /// The running-pose reading, `T^{t+1} = T^t Exp(xi)` with `T^t` the previous
+    /// iteration's pose: the weighted-Kabsch estimate enters only as the GRU's observation
+    /// (its twist `delta_K` relative to `T^t` and the correspondences' residuals under
+    /// `T^t`), so the registration loss reaches the matching only through that
+    /// observation.
     Paper,
-    /// `T^{t+1} = Kabsch(M) Exp(xi)`: the GRU corrects the Kabsch estimate (the form of the
-    /// default model and of runs made before this choice existed).
+    /// The Kabsch-update reading (the default): the Kabsch solution is the update `dT*`
+    /// that `T^t` has taken, `T^t = Kabsch(M)`, and the GRU's twist retracts it,
+    /// `T^{t+1} = Kabsch(M) Exp(xi)`; the loss reaches the matching through the Kabsch.
+    #[default]
     KabschRetraction,
 }
 

@@ -47,6 +47,7 @@ pub use table::{
 
 use crate::TrainerError;
 use crate::config::{Components, Method, TrainConfig};
+use anchorreg::pipeline::inner::PoseUpdateForm;
 use crate::eval::{
     self, PairRecord, evaluate_pair, load_model, merge_summaries, summarize_records,
 };
@@ -82,6 +83,10 @@ pub struct Variant {
     pub method: Method,
     /// The components on.
     pub components: Components,
+    /// The pose-update form, where the variant sets one (`None`: the base's). The Ours
+    /// rows pin the form they were trained with, so that their recorded runs keep their
+    /// meaning whatever the base preset's default.
+    pub pose_update: Option<PoseUpdateForm>,
 }
 
 const fn without(
@@ -98,61 +103,81 @@ const fn without(
     }
 }
 
-/// The rows of the paper's ablation table, in its order.
-pub const VARIANTS: [Variant; 9] = [
+/// The rows of the paper's ablation table, in its order, with the Ours rows under the
+/// running-pose reading of the paper's pose update (`T^t Exp(dT)`, the Kabsch estimate only
+/// the GRU's observation), then Ours under the Kabsch-update reading (the GRU's step
+/// retracts the weighted-Kabsch pose of the iteration, `Kabsch(M) Exp(dT)`), which is the
+/// presets' default since the two were compared here (docs/method.md).
+pub const VARIANTS: [Variant; 10] = [
     Variant {
         name: "Ours",
         slug: "ours",
         method: Method::Ours,
         components: Components::ALL,
+        pose_update: Some(PoseUpdateForm::Paper),
     },
     Variant {
         name: "Ours-DE",
         slug: "ours-de",
         method: Method::Ours,
         components: without(false, true, true, true),
+        pose_update: Some(PoseUpdateForm::Paper),
     },
     Variant {
         name: "Ours-SC",
         slug: "ours-sc",
         method: Method::Ours,
         components: without(true, false, true, true),
+        pose_update: Some(PoseUpdateForm::Paper),
     },
     Variant {
         name: "Ours-GC",
         slug: "ours-gc",
         method: Method::Ours,
         components: without(true, true, false, true),
+        pose_update: Some(PoseUpdateForm::Paper),
     },
     Variant {
         name: "Ours-PE",
         slug: "ours-pe",
         method: Method::Ours,
         components: without(true, true, true, false),
+        pose_update: Some(PoseUpdateForm::Paper),
     },
     Variant {
         name: "SyncM",
         slug: "syncm",
         method: Method::SyncMatch,
         components: without(false, true, true, true),
+        pose_update: None,
     },
     Variant {
         name: "SyncM+PE",
         slug: "syncm-pe",
         method: Method::SyncMatchPe,
         components: without(false, true, true, true),
+        pose_update: None,
     },
     Variant {
         name: "SyncM+GC",
         slug: "syncm-gc",
         method: Method::SyncMatchGc,
         components: without(false, true, true, true),
+        pose_update: None,
     },
     Variant {
         name: "SyncM+DE+SC",
         slug: "syncm-de-sc",
         method: Method::SyncMatchDeSc,
         components: Components::ALL,
+        pose_update: None,
+    },
+    Variant {
+        name: "Ours (Kabsch retraction)",
+        slug: "ours-kr",
+        method: Method::Ours,
+        components: Components::ALL,
+        pose_update: Some(PoseUpdateForm::KabschRetraction),
     },
 ];
 
@@ -163,6 +188,7 @@ pub const SYNCM_EQUAL_TIME: Variant = Variant {
     slug: "syncm-equal-time",
     method: Method::SyncMatch,
     components: without(false, true, true, true),
+    pose_update: None,
 };
 
 /// The variant named `key` (its slug or its table name, case-insensitive).
@@ -192,6 +218,9 @@ pub fn variant_config(
     let mut config = base.clone();
     config.method = variant.method;
     config.components = variant.components;
+    if let Some(form) = variant.pose_update {
+        config.pipeline.pose_update = form;
+    }
     config.optim.steps = steps;
     // Fixed, not derived from `steps`: a run resumed with a larger budget must have the
     // configuration it was written with (only `optim.steps` may differ).
@@ -986,8 +1015,13 @@ mod tests {
             assert_eq!(off(v.components), 1, "{}", v.name);
         }
         let mut slugs: Vec<_> = VARIANTS.iter().map(|v| v.slug).collect();
+        slugs.sort_unstable();
         slugs.dedup();
-        assert_eq!(slugs.len(), 9);
+        assert_eq!(slugs.len(), VARIANTS.len());
+        assert_eq!(
+            variant("ours-kr").unwrap().pose_update,
+            Some(PoseUpdateForm::KabschRetraction)
+        );
         assert_eq!(variant("ours-gc").unwrap().name, "Ours-GC");
         assert_eq!(
             variant("SyncM+DE+SC").unwrap().method,
