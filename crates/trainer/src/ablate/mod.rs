@@ -47,10 +47,10 @@ pub use table::{
 
 use crate::TrainerError;
 use crate::config::{Components, Method, TrainConfig};
-use anchorreg::pipeline::inner::PoseUpdateForm;
 use crate::eval::{
     self, PairRecord, evaluate_pair, load_model, merge_summaries, summarize_records,
 };
+use anchorreg::pipeline::inner::PoseUpdateForm;
 use anchorreg::registrar::{Registrar, RegistrarConfig};
 use anchorreg_rgbd::writer::write_atomic;
 
