@@ -117,7 +117,7 @@ fn refine_anchor_locations(
 /// The fine descriptors `Z` at the window pixels: the anchor-aware attention (with the
 /// distance embedding measured against the anchors' current 3D points, when the network
 /// uses it) and the fine head, gathered once for every window of the pass.
-fn fine_window_descriptors(
+pub(crate) fn fine_window_descriptors(
     net: &FeatureNetwork,
     features: &Tensor,
     anchors: &Anchors,
@@ -139,8 +139,12 @@ fn fine_window_descriptors(
                 }
             }
         }
-        let anchor_points = Tensor::from_slice(&points).view([views as i64, k, 3]);
-        let anchor_valid = Tensor::from_slice(&valid).view([views as i64, k]);
+        let anchor_points = Tensor::from_slice(&points)
+            .view([views as i64, k, 3])
+            .to_device(net.device());
+        let anchor_valid = Tensor::from_slice(&valid)
+            .view([views as i64, k])
+            .to_device(net.device());
         let geometry = anchorreg_network::AnchorGeometry {
             points: &clip.half_points,
             point_valid: Some(&clip.half_valid),

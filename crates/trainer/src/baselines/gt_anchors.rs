@@ -14,7 +14,7 @@
 use std::time::Instant;
 
 use anchorreg_geometry::Se3;
-use anchorreg_network::{AnchorGeometry, FeatureNetwork};
+use anchorreg_network::FeatureNetwork;
 use nalgebra::{Point2, Point3};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -26,12 +26,12 @@ use super::{absolute_from_pairs, relative_from_absolute, synchronize_edges};
 use crate::TrainerError;
 use crate::config::{Method, TrainConfig};
 use crate::losses::sequence_weight;
-use crate::pipeline::{SkipCounts, StageTimes, StepOutput};
+use crate::pipeline::{SkipCounts, StageTimes, StepOutput, fine_window_descriptors};
 use anchorreg::bridge::Tape;
 use anchorreg::pipeline::anchors::{Anchors, poses_from_anchors};
 use anchorreg::pipeline::clip::PreparedClip;
 use anchorreg::pipeline::inner::{
-    PixelSettings, WindowDescriptors, kabsch_pose, match_pair, to_se3, window_pixel_union,
+    PixelSettings, kabsch_pose, match_pair, to_se3, window_pixel_union,
 };
 
 /// Samples up to `count` anchors visible in every frame of `clip` from its ground-truth
@@ -100,25 +100,6 @@ pub fn sample_gt_anchors(
     })
 }
 
-/// The anchors as the distance embedding's `[V, K, 3]` points and `[V, K]` validity.
-fn anchor_tensors(anchors: &Anchors, views: usize) -> (Tensor, Tensor) {
-    let k = anchors.len();
-    let mut points = vec![0f32; views * k * 3];
-    let mut valid = vec![false; views * k];
-    for a in 0..k {
-        for v in 0..views {
-            if let Some(p) = anchors.points[a][v] {
-                points[(v * k + a) * 3..(v * k + a) * 3 + 3].copy_from_slice(&p.map(|c| c as f32));
-                valid[v * k + a] = true;
-            }
-        }
-    }
-    (
-        Tensor::from_slice(&points).view([views as i64, k as i64, 3]),
-        Tensor::from_slice(&valid).view([views as i64, k as i64]),
-    )
-}
-
 /// SyncMatch+DE+SC on a prepared clip: ground-truth anchors (`pipeline.max_anchors` of
 /// them, the paper's about 50), the distance embedding from them, then
 /// `pipeline.inner_iterations` rounds of window matching with the spatial-coherence cost
@@ -164,18 +145,10 @@ pub fn forward(
 
     let clock = Instant::now();
     let backbone = net.extract(&clip.images, train)?;
-    let (anchor_points, anchor_valid) = anchor_tensors(&anchors, views);
-    let geometry = AnchorGeometry {
-        points: &clip.half_points,
-        point_valid: Some(&clip.half_valid),
-        anchors: &anchor_points.to_device(net.device()),
-        anchor_valid: Some(&anchor_valid.to_device(net.device())),
-    };
-    let fine = net.refine(&backbone.features, Some(&geometry))?;
-    let descriptors = WindowDescriptors::gather(
-        &net.fine_descriptors(&fine)?,
-        &window_pixel_union(&anchors, &clip.half, pipe.window),
-    );
+    // As in Ours: with the exact softmax only the pixels the windows read attend.
+    let window_pixels = window_pixel_union(&anchors, &clip.half, pipe.window);
+    let descriptors =
+        fine_window_descriptors(net, &backbone.features, &anchors, clip, &window_pixels)?;
     times.features += clock.elapsed().as_secs_f64();
 
     let scalars = net.scalars();
