@@ -45,7 +45,7 @@ pub struct Args {
     /// and `syncm` variants).
     #[arg(long)]
     equal_time: bool,
-    /// Comma-separated variants (slugs or table names); default: all nine.
+    /// Comma-separated variants (slugs or table names); default: all of them.
     #[arg(long, value_delimiter = ',')]
     variants: Vec<String>,
     /// Scenes of the held-out rendered set.

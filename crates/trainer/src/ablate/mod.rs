@@ -6,7 +6,9 @@
 //! removed (Ours-DE, Ours-SC, Ours-GC, Ours-PE); SyncMatch and the paper's modules added to
 //! it (SyncM, SyncM+PE, SyncM+GC, SyncM+DE+SC with ground-truth anchors). The SyncMatch
 //! rows train with the distance embedding off except SyncM+DE+SC, which is the point of
-//! that row. [`SYNCM_EQUAL_TIME`] is SyncM trained for as many seconds as Ours (SyncM's
+//! that row. The Ours rows train the running-pose reading of the pose update; "Ours (Kabsch
+//! retraction)" and its removals (DE, SC, GC) the Kabsch-update reading, the presets'
+//! default. [`SYNCM_EQUAL_TIME`] is SyncM trained for as many seconds as Ours (SyncM's
 //! step is several times cheaper, so a fixed step budget favours neither fairly).
 //!
 //! [`run_ablation`] does, per seed and variant, resumably:
@@ -107,8 +109,9 @@ const fn without(
 /// running-pose reading of the paper's pose update (`T^t Exp(dT)`, the Kabsch estimate only
 /// the GRU's observation), then Ours under the Kabsch-update reading (the GRU's step
 /// retracts the weighted-Kabsch pose of the iteration, `Kabsch(M) Exp(dT)`), which is the
-/// presets' default since the two were compared here (docs/method.md).
-pub const VARIANTS: [Variant; 10] = [
+/// presets' default since the two were compared here (docs/method.md), and its removals of
+/// DE, SC and GC. Ours-PE has no GRU update, so it is the same under either reading.
+pub const VARIANTS: [Variant; 13] = [
     Variant {
         name: "Ours",
         slug: "ours",
@@ -177,6 +180,27 @@ pub const VARIANTS: [Variant; 10] = [
         slug: "ours-kr",
         method: Method::Ours,
         components: Components::ALL,
+        pose_update: Some(PoseUpdateForm::KabschRetraction),
+    },
+    Variant {
+        name: "Ours (Kabsch retraction)-DE",
+        slug: "ours-kr-de",
+        method: Method::Ours,
+        components: without(false, true, true, true),
+        pose_update: Some(PoseUpdateForm::KabschRetraction),
+    },
+    Variant {
+        name: "Ours (Kabsch retraction)-SC",
+        slug: "ours-kr-sc",
+        method: Method::Ours,
+        components: without(true, false, true, true),
+        pose_update: Some(PoseUpdateForm::KabschRetraction),
+    },
+    Variant {
+        name: "Ours (Kabsch retraction)-GC",
+        slug: "ours-kr-gc",
+        method: Method::Ours,
+        components: without(true, true, false, true),
         pose_update: Some(PoseUpdateForm::KabschRetraction),
     },
 ];
@@ -1010,9 +1034,12 @@ mod tests {
             .filter(|x| **x)
             .count()
         };
-        for v in &VARIANTS[1..5] {
+        for v in VARIANTS[1..5].iter().chain(&VARIANTS[10..]) {
             assert_eq!(v.method, Method::Ours);
             assert_eq!(off(v.components), 1, "{}", v.name);
+        }
+        for v in &VARIANTS[10..] {
+            assert_eq!(v.pose_update, variant("ours-kr").unwrap().pose_update);
         }
         let mut slugs: Vec<_> = VARIANTS.iter().map(|v| v.slug).collect();
         slugs.sort_unstable();

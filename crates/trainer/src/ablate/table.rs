@@ -266,13 +266,30 @@ const fn against_syncmatch(ours_path: &'static str, worse: &'static str) -> Pape
     }
 }
 
+/// The row of Ours under the Kabsch-update reading of the pose update.
+const KR: &str = "Ours (Kabsch retraction)";
+
+const fn kabsch_update_against_syncmatch(
+    ours_path: &'static str,
+    worse: &'static str,
+) -> PaperOrdering {
+    PaperOrdering {
+        better: KR,
+        better_path: ours_path,
+        worse,
+        worse_path: "training",
+    }
+}
+
 /// The orderings of the paper's ablation table (Table "Registration Ablation And Addition
 /// Analysis"): the full method ahead of every removal, GC's removal costing most, then
 /// SC's, on the training-time path (where SC, GC and PE act) and on the test-time path
 /// (where the variants differ only by the features they trained); Ours ahead of SyncMatch
 /// (by either of Ours' paths against SyncMatch's only one, and against SyncMatch trained
 /// for the same wall-clock time); each addition ahead of SyncM, and DE+SC ahead of GC.
-pub const PAPER_ORDERINGS: [PaperOrdering; 23] = [
+/// Then the same for Ours under the Kabsch-update reading of the pose update (the presets'
+/// default) and its removals; Ours-PE, which has no GRU update, stands for its PE row.
+pub const PAPER_ORDERINGS: [PaperOrdering; 37] = [
     on_path("Ours", "Ours-DE", "training"),
     on_path("Ours", "Ours-SC", "training"),
     on_path("Ours", "Ours-GC", "training"),
@@ -296,6 +313,28 @@ pub const PAPER_ORDERINGS: [PaperOrdering; 23] = [
     on_path("SyncM+DE+SC", "SyncM", "training"),
     on_path("SyncM+DE+SC", "SyncM+GC", "training"),
     on_path("SyncM+GC", "SyncM+PE", "training"),
+    on_path(KR, "Ours (Kabsch retraction)-DE", "training"),
+    on_path(KR, "Ours (Kabsch retraction)-SC", "training"),
+    on_path(KR, "Ours (Kabsch retraction)-GC", "training"),
+    on_path(KR, "Ours-PE", "training"),
+    on_path(
+        "Ours (Kabsch retraction)-SC",
+        "Ours (Kabsch retraction)-GC",
+        "training",
+    ),
+    on_path(KR, "Ours (Kabsch retraction)-DE", "test-time"),
+    on_path(KR, "Ours (Kabsch retraction)-SC", "test-time"),
+    on_path(KR, "Ours (Kabsch retraction)-GC", "test-time"),
+    on_path(KR, "Ours-PE", "test-time"),
+    on_path(
+        "Ours (Kabsch retraction)-SC",
+        "Ours (Kabsch retraction)-GC",
+        "test-time",
+    ),
+    kabsch_update_against_syncmatch("training", "SyncM"),
+    kabsch_update_against_syncmatch("test-time", "SyncM"),
+    kabsch_update_against_syncmatch("training", super::SYNCM_EQUAL_TIME.name),
+    kabsch_update_against_syncmatch("test-time", super::SYNCM_EQUAL_TIME.name),
 ];
 
 /// One metric of a [`Comparison`].
