@@ -257,29 +257,25 @@ const fn on_path(better: &'static str, worse: &'static str, path: &'static str) 
     }
 }
 
-const fn against_syncmatch(ours_path: &'static str, worse: &'static str) -> PaperOrdering {
-    PaperOrdering {
-        better: "Ours",
-        better_path: ours_path,
-        worse,
-        worse_path: "training",
-    }
-}
-
-/// The row of Ours under the Kabsch-update reading of the pose update.
-const KR: &str = "Ours (Kabsch retraction)";
-
-const fn kabsch_update_against_syncmatch(
+/// `better` on `ours_path` ahead of a SyncMatch row, which has only the training-time path.
+const fn against_syncmatch(
+    better: &'static str,
     ours_path: &'static str,
     worse: &'static str,
 ) -> PaperOrdering {
     PaperOrdering {
-        better: KR,
+        better,
         better_path: ours_path,
         worse,
         worse_path: "training",
     }
 }
+
+/// The row of Ours under the Kabsch-update reading of the pose update, and its removals.
+const KR: &str = "Ours (Kabsch retraction)";
+const KR_DE: &str = "Ours (Kabsch retraction)-DE";
+const KR_SC: &str = "Ours (Kabsch retraction)-SC";
+const KR_GC: &str = "Ours (Kabsch retraction)-GC";
 
 /// The orderings of the paper's ablation table (Table "Registration Ablation And Addition
 /// Analysis"): the full method ahead of every removal, GC's removal costing most, then
@@ -304,37 +300,29 @@ pub const PAPER_ORDERINGS: [PaperOrdering; 37] = [
     on_path("Ours-SC", "Ours-GC", "test-time"),
     on_path("Ours-DE", "Ours-SC", "test-time"),
     on_path("Ours-PE", "Ours-SC", "test-time"),
-    against_syncmatch("training", "SyncM"),
-    against_syncmatch("test-time", "SyncM"),
-    against_syncmatch("training", super::SYNCM_EQUAL_TIME.name),
-    against_syncmatch("test-time", super::SYNCM_EQUAL_TIME.name),
+    against_syncmatch("Ours", "training", "SyncM"),
+    against_syncmatch("Ours", "test-time", "SyncM"),
+    against_syncmatch("Ours", "training", super::SYNCM_EQUAL_TIME.name),
+    against_syncmatch("Ours", "test-time", super::SYNCM_EQUAL_TIME.name),
     on_path("SyncM+PE", "SyncM", "training"),
     on_path("SyncM+GC", "SyncM", "training"),
     on_path("SyncM+DE+SC", "SyncM", "training"),
     on_path("SyncM+DE+SC", "SyncM+GC", "training"),
     on_path("SyncM+GC", "SyncM+PE", "training"),
-    on_path(KR, "Ours (Kabsch retraction)-DE", "training"),
-    on_path(KR, "Ours (Kabsch retraction)-SC", "training"),
-    on_path(KR, "Ours (Kabsch retraction)-GC", "training"),
+    on_path(KR, KR_DE, "training"),
+    on_path(KR, KR_SC, "training"),
+    on_path(KR, KR_GC, "training"),
     on_path(KR, "Ours-PE", "training"),
-    on_path(
-        "Ours (Kabsch retraction)-SC",
-        "Ours (Kabsch retraction)-GC",
-        "training",
-    ),
-    on_path(KR, "Ours (Kabsch retraction)-DE", "test-time"),
-    on_path(KR, "Ours (Kabsch retraction)-SC", "test-time"),
-    on_path(KR, "Ours (Kabsch retraction)-GC", "test-time"),
+    on_path(KR_SC, KR_GC, "training"),
+    on_path(KR, KR_DE, "test-time"),
+    on_path(KR, KR_SC, "test-time"),
+    on_path(KR, KR_GC, "test-time"),
     on_path(KR, "Ours-PE", "test-time"),
-    on_path(
-        "Ours (Kabsch retraction)-SC",
-        "Ours (Kabsch retraction)-GC",
-        "test-time",
-    ),
-    kabsch_update_against_syncmatch("training", "SyncM"),
-    kabsch_update_against_syncmatch("test-time", "SyncM"),
-    kabsch_update_against_syncmatch("training", super::SYNCM_EQUAL_TIME.name),
-    kabsch_update_against_syncmatch("test-time", super::SYNCM_EQUAL_TIME.name),
+    on_path(KR_SC, KR_GC, "test-time"),
+    against_syncmatch(KR, "training", "SyncM"),
+    against_syncmatch(KR, "test-time", "SyncM"),
+    against_syncmatch(KR, "training", super::SYNCM_EQUAL_TIME.name),
+    against_syncmatch(KR, "test-time", super::SYNCM_EQUAL_TIME.name),
 ];
 
 /// One metric of a [`Comparison`].
