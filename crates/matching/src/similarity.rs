@@ -48,8 +48,12 @@ pub fn similarity_scores(
             });
         }
     }
-    out.clear();
-    out.resize(m * n, 0.0);
+    // Every entry is overwritten below (`Accum::Replace`), so a buffer of the right size
+    // keeps its contents instead of being zeroed (67 MB at 256 x 256 input).
+    if out.len() != m * n {
+        out.clear();
+        out.resize(m * n, 0.0);
+    }
     if m == 0 || n == 0 {
         return Ok(());
     }
@@ -96,6 +100,19 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_reused_buffer_is_overwritten_whatever_it_held() {
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        let (d, m, n) = (4, ROWS_PER_BLOCK + 3, 9);
+        let a: Vec<f32> = (0..d * m).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let b: Vec<f32> = (0..d * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut fresh = Vec::new();
+        similarity_scores(&a, &b, d, m, n, 3.0, &mut fresh).unwrap();
+        let mut reused = vec![f32::NAN; m * n];
+        similarity_scores(&a, &b, d, m, n, 3.0, &mut reused).unwrap();
+        assert_eq!(fresh, reused);
     }
 
     #[test]

@@ -13,7 +13,8 @@
 //! `B` is linear with rows summing to one and the projections have no bias, so
 //! `B f W = B (f W)`: the key and value projections run at 1/4 resolution (a quarter of the
 //! products), and `KV = (B^T phi(K))^T (f W_V)` contracts with the values at 1/4 resolution
-//! too (`B^T` is the adjoint of the upsampling, libtorch's `upsample_bilinear2d_backward`).
+//! too (`B^T` is the adjoint of the upsampling, taken on the pixel-major keys by strided
+//! slices: `upsample_adjoint_axis`).
 //! Only the queries, the residual and the output are computed per chosen pixel. The result
 //! equals the gathered rows of the full map up to `f32` rounding.
 //!
@@ -85,6 +86,34 @@ fn upsampled_rows(rows: &Tensor, h: i64, w: i64, pixels: &[i64]) -> Tensor {
     out.unwrap_or_else(|| Tensor::zeros([0, rows.size()[1]], (Kind::Float, device)))
 }
 
+/// The adjoint `B^T` of the 2x bilinear upsampling (`align_corners = false`) along axis
+/// `dim` of `g`, whose length there is `2n`: with the even and odd entries `E_x = g_2x`,
+/// `O_x = g_2x+1`,
+///
+/// ```text
+/// (B^T g)_x = 3/4 (E_x + O_x) + 1/4 O_x-1 + 1/4 E_x+1,   O_-1 = E_0,  E_n = O_n-1,
+/// ```
+///
+/// the upsampling's taps (`3/4` near, `1/4` far) read backwards, the clamped border taps
+/// folded into the end cells. Strided slices of `g` in place of libtorch's
+/// `upsample_bilinear2d_backward`, which needs channel-major maps: on the pixel-major
+/// keys it saves a transposed copy of the full map and the slow backward kernel.
+fn upsample_adjoint_axis(g: &Tensor, dim: i64) -> Tensor {
+    let n = g.size()[dim as usize] / 2;
+    let pairs = g.unflatten(dim, [n, 2]);
+    let (even, odd) = (pairs.select(dim + 1, 0), pairs.select(dim + 1, 1));
+    let low = (&even + &odd) * 0.75;
+    let mut right = low.narrow(dim, 1, n - 1);
+    right += odd.narrow(dim, 0, n - 1) * 0.25;
+    let mut first = low.narrow(dim, 0, 1);
+    first += even.narrow(dim, 0, 1) * 0.25;
+    let mut left = low.narrow(dim, 0, n - 1);
+    left += even.narrow(dim, 1, n - 1) * 0.25;
+    let mut last = low.narrow(dim, n - 1, 1);
+    last += odd.narrow(dim, n - 1, 1) * 0.25;
+    low
+}
+
 impl FeatureNetwork {
     /// `Z_i` at the flat pixels `pixels[i]` (`y * 2w + x` on the `2h x 2w` grid) of each frame
     /// of `features [N, 128, h, w]`: `[P_i, 128]` per frame, equal (up to `f32` rounding) to
@@ -152,19 +181,14 @@ impl FeatureNetwork {
         // (B^T 1 = 4).
         let elu_k = keys.elu();
         let k_sum = elu_k.sum_dim_intlist([1].as_slice(), true, Kind::Float) + length as f64;
-        let phi_k_low = Tensor::upsample_bilinear2d_backward(
-            &elu_k
-                .permute([0, 2, 1])
-                .contiguous()
-                .view([n, c, big_h, big_w]),
-            [big_h, big_w],
-            [n, c, h, w],
-            false,
-            None,
-            None,
-        ) + 4.0;
+        // [N, h, w, C]: B^T phi(K) on the pixel-major keys, no transposed copy.
+        let grid = elu_k.view([n, big_h, big_w, c]);
+        let phi_k_low = upsample_adjoint_axis(&upsample_adjoint_axis(&grid, 2), 1) + 4.0;
         // KV [N, C, C] = sum over the 1/4-resolution cells of (B^T phi(K)) (f W_V)^T.
-        let kv = phi_k_low.view([n, c, h * w]).matmul(&values_low);
+        let kv = phi_k_low
+            .view([n, h * w, c])
+            .transpose(1, 2)
+            .matmul(&values_low);
         let mut out = Vec::with_capacity(pixels.len());
         for (frame, list) in pixels.iter().enumerate() {
             let i = frame as i64;
@@ -340,6 +364,40 @@ mod tests {
         let valid = Tensor::rand([n, 2 * h, 2 * w], (Kind::Float, Device::Cpu)).gt(0.2);
         let anchors = Tensor::rand([n, k, 3], (Kind::Float, Device::Cpu)) + 0.5;
         (points, valid, anchors)
+    }
+
+    #[test]
+    fn upsample_adjoint_equals_libtorch_in_values_and_gradients() {
+        for (h, w) in [(1, 1), (1, 2), (2, 5), (6, 9)] {
+            let (n, c) = (2, 3);
+            let g = Tensor::randn([n, 2 * h, 2 * w, c], (Kind::Float, Device::Cpu))
+                .set_requires_grad(true);
+            let ours = upsample_adjoint_axis(&upsample_adjoint_axis(&g, 2), 1);
+            let reference = Tensor::upsample_bilinear2d_backward(
+                &g.permute([0, 3, 1, 2]).contiguous(),
+                [2 * h, 2 * w],
+                [n, c, h, w],
+                false,
+                None,
+                None,
+            )
+            .permute([0, 2, 3, 1]);
+            assert_eq!(ours.size(), vec![n, h, w, c]);
+            assert!(max_abs_diff(&ours, &reference) < 1e-5, "{h} x {w}");
+            let weights = Tensor::randn([n, h, w, c], (Kind::Float, Device::Cpu));
+            let grad_ours =
+                Tensor::run_backward(&[(&ours * &weights).sum(Kind::Float)], &[&g], false, false);
+            let grad_ref = Tensor::run_backward(
+                &[(&reference * &weights).sum(Kind::Float)],
+                &[&g],
+                false,
+                false,
+            );
+            assert!(
+                max_abs_diff(&grad_ours[0], &grad_ref[0]) < 1e-5,
+                "{h} x {w}"
+            );
+        }
     }
 
     #[test]

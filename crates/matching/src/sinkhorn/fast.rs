@@ -5,28 +5,40 @@
 //! # Algorithm
 //!
 //! The plan is kept as `P = diag(u) K diag(v)` with the kernel `K = exp(S_aug + F 1^T + 1 G^T)`
-//! stored once and the absorbed log duals `F`, `G`; the log duals of the plan are
-//! `f = F + log u`, `g = G + log v`. An exp-domain iteration is
+//! and the absorbed log duals `F`, `G`; the log duals of the plan are `f = F + log u`,
+//! `g = G + log v`. The kernel is stored factored, `K = diag(r) K' diag(e)`: the buffer
+//! holds `K'` and the two short vectors `r`, `e` scale it where it is read. An exp-domain
+//! iteration is
 //!
 //! ```text
 //! u_i = a_i / (K v)_i,        v_j = b_j / (K^T u)_j,
 //! ```
 //!
-//! done in *one* pass over the rows of `K`: row `i` gives `(K v)_i`, hence `u_i`, and is
-//! immediately accumulated as `u_i K_i` into `K^T u` while it is in cache.
+//! done in *one* pass over the rows of `K'`: row `i` gives `(K v)_i = r_i K'_i . (e o v)`,
+//! hence `u_i`, and is immediately accumulated as `u_i r_i K'_i` into `K^T u` (scaled by
+//! `e` afterwards) while it is in cache.
 //!
 //! A *log step* is one exact log-domain iteration from the current duals: absorb
-//! `F += log u`, `G += log v`, update `F` by a row `logsumexp`, then rebuild
+//! `F += log u`, `G += log v`, update `F` by a row `logsumexp`, then rebuild the kernel as
 //! `K_ij = exp(S_aug_ij + F_i - c_j)` with `c_j = max_i (S_aug_ij + F_i)`, so that every
 //! column of `K` has maximum exactly 1, and set `G = -c`, `u = 1`, `v = b / (K^T 1)`.
-//! The row `logsumexp` leaves `K'_ij = exp(S_aug_ij + G_j - max_j)` in the kernel's rows;
-//! where every `K'_ij` is a normal number of at least `TINY`, the rebuild is the product
-//! `K'_ij (a_i / sum_j K'_ij) exp(-G_j - c_j)`, the same kernel up to rounding without a
-//! second exponential per entry; otherwise each entry's exponential is taken again.
+//! The row `logsumexp` leaves `K'_ij = exp(S_aug_ij + G_j - max_j)` in the kernel's rows,
+//! and with `r_i = a_i / sum_j K'_ij` one has `S_aug_ij + F_i = log(r_i K'_ij) - G_j`. So
+//! the same pass also gathers the column maxima `M_j = max_i r_i K'_ij` and column sums
+//! of `r_i K'_ij` while each row is in cache: where every `K'_ij` is a normal number of at
+//! least `TINY`, `c_j = log M_j - G_j`, the rebuilt kernel is `K = diag(r) K' diag(1 / M)`
+//! (stored factored, no second pass and no second exponential per entry) and its column
+//! sums are known. Otherwise the column maxima are taken from the scores and each entry's
+//! exponential is taken again (`r = e = 1`).
 //! The first iteration is a log step, so the kernel never overflows; a log step also
 //! replaces any exp-domain iteration in which a scaling leaves `[1/ABSORB, ABSORB]` or a
 //! row or column sum of the kernel underflows. Scores of any magnitude are therefore
 //! handled, at the reference's cost when every iteration needs a log step.
+//!
+//! The scores' finiteness is not checked by a separate pass: a NaN or `+inf` score makes
+//! its row's `F_i` NaN in the first row pass, and a `-inf` one leaves `K'_ij = 0 < TINY`;
+//! either sends the check over the scores, which names the entry. The plan's finiteness
+//! follows from its row sums (entries are non-negative), which the final pass computes.
 //!
 //! The iterates equal the reference's ([`super::sinkhorn_log`]) up to rounding, iteration
 //! for iteration, and the stopping test is the same.
@@ -35,14 +47,10 @@ use rayon::prelude::*;
 
 use super::scalar::{SinkhornScalar, add_assign, axpy, dot, max_of, min_of, simd_kernel, sum_of};
 use super::{
-    Checked, SinkhornOptions, SinkhornOutput, SinkhornProblem, check, check_output,
+    Checked, SinkhornOptions, SinkhornOutput, SinkhornProblem, check_all_but_scores, check_scores,
     marginal_violation,
 };
 use crate::error::MatchingError;
-
-/// The log step's rescaling of the row pass's kernel: per row `(a_i / sum_j K'_ij, _)`,
-/// per column `exp(-G_j - c_j)`.
-type Rescaling<'s, T> = (&'s [(T, T)], &'s [T]);
 
 /// Where a pass over a chunk of rows reads its scores: the score matrix, the dustbin row,
 /// the shape, and the chunk's first row.
@@ -58,19 +66,24 @@ struct RowsOf<'s, T> {
 simd_kernel! {
     /// The log step's row pass over a chunk: with row `i` of the kernel as scratch,
     /// `F_i = log a_i - logsumexp_j (S_ij + G_j)`, leaving
-    /// `K'_ij = exp(S_ij + G_j - max_j (S_ij + G_j))` in the row and
-    /// `(a_i / sum_j K'_ij, min_j K'_ij)` in `rc`.
+    /// `K'_ij = exp(S_ij + G_j - max_j (S_ij + G_j))` in the row,
+    /// `(r_i, min_j K'_ij)` with `r_i = a_i / sum_j K'_ij` in `rc`, and the chunk's column
+    /// maxima and sums of `r_i K'_ij` in `pm` and `ps`.
     fn log_rows<T: SinkhornScalar>(
         rows: &RowsOf<'_, T>,
         kc: &mut [T],
         fc: &mut [T],
         rc: &mut [(T, T)],
+        pm: &mut [T],
+        ps: &mut [T],
         big_g: &[T],
         alpha: T,
         log_a: &[T],
         a: &[T],
     ) -> () {
         let (m, n, c) = (rows.m, rows.n, rows.c);
+        pm.fill(T::ZERO);
+        ps.fill(T::ZERO);
         for (di, ((krow, fi), ri)) in kc
             .chunks_mut(c)
             .zip(fc.iter_mut())
@@ -90,7 +103,13 @@ simd_kernel! {
             T::exp_in_place(krow);
             let sum = sum_of(krow);
             *fi = log_a[i] - mx - sum.ln();
-            *ri = (a[i] / sum, min_of(krow));
+            let scale = a[i] / sum;
+            *ri = (scale, min_of(krow));
+            for ((kj, mj), sj) in krow.iter().zip(pm.iter_mut()).zip(ps.iter_mut()) {
+                let x = *kj * scale;
+                *mj = if x > *mj { x } else { *mj };
+                *sj += x;
+            }
         }
     }
 }
@@ -120,14 +139,12 @@ simd_kernel! {
 }
 
 simd_kernel! {
-    /// The log step's kernel rebuild over a chunk: `K_ij = exp(S_ij + F_i - c_j)`, or, with
-    /// `by_scaling = (row factors, column factors)`, the row pass's kernel rescaled by
-    /// them; the column sums accumulated into `pc`.
+    /// The log step's kernel rebuild over a chunk where the row pass's kernel cannot be
+    /// rescaled: `K_ij = exp(S_ij + F_i - c_j)`, the column sums accumulated into `pc`.
     fn rebuild_rows<T: SinkhornScalar>(
         rows: &RowsOf<'_, T>,
         kc: &mut [T],
         pc: &mut [T],
-        by_scaling: Option<Rescaling<'_, T>>,
         big_f: &[T],
         cm: &[T],
         alpha: T,
@@ -136,20 +153,13 @@ simd_kernel! {
         pc.fill(T::ZERO);
         for (di, krow) in kc.chunks_mut(c).enumerate() {
             let i = rows.first + di;
-            if let Some((row_scale, col_scale)) = by_scaling {
-                let ai = row_scale[i].0;
-                for (kj, sj) in krow.iter_mut().zip(col_scale) {
-                    *kj = *kj * ai * *sj;
-                }
-            } else {
-                let s = score_row(rows.scores, rows.dustbin_row, m, n, i);
-                let fi = big_f[i];
-                for ((kj, sj), cj) in krow.iter_mut().zip(s).zip(cm) {
-                    *kj = *sj + fi - *cj;
-                }
-                krow[n] = alpha + fi - cm[n];
-                T::exp_in_place(krow);
+            let s = score_row(rows.scores, rows.dustbin_row, m, n, i);
+            let fi = big_f[i];
+            for ((kj, sj), cj) in krow.iter_mut().zip(s).zip(cm) {
+                *kj = *sj + fi - *cj;
             }
+            krow[n] = alpha + fi - cm[n];
+            T::exp_in_place(krow);
             add_assign(krow, pc);
         }
     }
@@ -179,17 +189,19 @@ simd_kernel! {
 }
 
 simd_kernel! {
-    /// One exp-domain iteration over a chunk of kernel rows `kc` (rows of `c` entries): for
-    /// each row `i`, `s = K_i . v`, the new scaling `u_i = a_i / s` into `unc`, and
-    /// `u_i K_i` accumulated into the chunk's column partial sums `pc`. Returns the chunk's
-    /// largest relative row-marginal error of the current iterate and whether any scaling
-    /// left `bounds` or any row sum underflowed.
+    /// One exp-domain iteration over a chunk of stored kernel rows `kc` (rows of `c`
+    /// entries, `K = diag(r) K' diag(e)`, `ev = e o v`): for each row `i`,
+    /// `s = r_i K'_i . ev = (K v)_i`, the new scaling `u_i = a_i / s` into `unc`, and
+    /// `u_i r_i K'_i` accumulated into the chunk's column partial sums `pc`. Returns the
+    /// chunk's largest relative row-marginal error of the current iterate and whether any
+    /// scaling left `bounds` or any row sum underflowed.
     fn exp_iteration_rows<T: SinkhornScalar>(
         kc: &[T],
+        rfc: &[T],
         uc: &[T],
         unc: &mut [T],
         pc: &mut [T],
-        v: &[T],
+        ev: &[T],
         a: &[T],
         c: usize,
         bounds: (T, T),
@@ -197,15 +209,17 @@ simd_kernel! {
         let (lo, hi) = bounds;
         pc.fill(T::ZERO);
         let mut stat = Stat::default();
-        for (i, ((krow, ui), uni)) in kc.chunks(c).zip(uc).zip(unc.iter_mut()).enumerate() {
-            let s = dot(krow, v);
+        for (i, (((krow, ri), ui), uni)) in
+            kc.chunks(c).zip(rfc).zip(uc).zip(unc.iter_mut()).enumerate()
+        {
+            let s = *ri * dot(krow, ev);
             let ai = a[i].to_f64();
             let row_mass = (*ui * s).to_f64();
             stat.err = stat.err.max(((row_mass - ai) / ai).abs());
             let un = a[i] / s;
             stat.bad |= !(s > T::TINY && un <= hi && un >= lo);
             *uni = un;
-            axpy(un, krow, pc);
+            axpy(un * *ri, krow, pc);
         }
         stat
     }
@@ -258,9 +272,11 @@ pub fn sinkhorn_into<T: SinkhornScalar>(
     options: &SinkhornOptions,
     buffer: Vec<T>,
 ) -> Result<SinkhornOutput<T>, MatchingError> {
-    let ck = check(problem, options)?;
+    let ck = check_all_but_scores(problem, options)?;
     let mut st = State::new(problem.scores, problem.dustbin, &ck, buffer);
-    st.log_step();
+    if !st.log_step() {
+        check_scores(problem)?;
+    }
     let mut iterations = options.max_iterations;
     for it in 1..options.max_iterations {
         match st.exp_iteration(options.tolerance) {
@@ -268,12 +284,22 @@ pub fn sinkhorn_into<T: SinkhornScalar>(
                 iterations = it;
                 break;
             }
-            Step::Absorb => st.log_step(),
+            // The first log step has checked the scores.
+            Step::Absorb => {
+                st.log_step();
+            }
             Step::Continue => {}
         }
     }
     let out = st.finish(iterations, options.tolerance);
-    check_output(&out)?;
+    // Plan entries are non-negative, so a non-finite entry makes its row sum, hence the
+    // marginal error, non-finite.
+    if !out.marginal_error.is_finite() {
+        return Err(MatchingError::Diverged {
+            what: "sinkhorn plan",
+            iteration: out.iterations,
+        });
+    }
     Ok(out)
 }
 
@@ -283,16 +309,24 @@ enum Step {
     Continue,
 }
 
-/// A chunk of the exp-domain pass: kernel rows, `u`, `u_new`, column accumulator, stats.
+/// A chunk of the exp-domain pass: kernel rows, `r`, `u`, `u_new`, column accumulator,
+/// stats.
 type IterChunk<'x, T> = (
     usize,
     (
-        ((&'x [T], &'x [T]), &'x mut [T]),
+        (((&'x [T], &'x [T]), &'x [T]), &'x mut [T]),
         (&'x mut [T], &'x mut [Stat]),
     ),
 );
-/// A chunk of the log step's row pass: kernel rows, `F`, per-row scale and minimum.
-type RowChunk<'x, T> = (usize, ((&'x mut [T], &'x mut [T]), &'x mut [(T, T)]));
+/// A chunk of the log step's row pass: kernel rows, `F`, per-row scale and minimum,
+/// column maxima and sums.
+type RowChunk<'x, T> = (
+    usize,
+    (
+        ((&'x mut [T], &'x mut [T]), &'x mut [(T, T)]),
+        (&'x mut [T], &'x mut [T]),
+    ),
+);
 /// A chunk of the final pass: kernel rows, row sums, column accumulator.
 type FinishChunk<'x, T> = (usize, ((&'x mut [T], &'x mut [T]), &'x mut [T]));
 
@@ -309,8 +343,14 @@ struct State<'a, T> {
     ck: &'a Checked<T>,
     r: usize,
     c: usize,
-    /// The kernel, row-major `r x c`; the plan in place at the end.
+    /// The stored kernel `K'`, row-major `r x c`; the plan in place at the end.
     k: Vec<T>,
+    /// Row factors `r` of the kernel, `K = diag(r) K' diag(e)`.
+    row_factor: Vec<T>,
+    /// Column factors `e`.
+    col_factor: Vec<T>,
+    /// `e o v`, the column vector a pass reads.
+    scaled_v: Vec<T>,
     big_f: Vec<T>,
     big_g: Vec<T>,
     u: Vec<T>,
@@ -320,6 +360,8 @@ struct State<'a, T> {
     w: Vec<T>,
     /// One length-`c` accumulator per chunk.
     partials: Vec<T>,
+    /// A second one, for the row pass's column sums.
+    partial_sums: Vec<T>,
     stats: Vec<Stat>,
     rows_per_chunk: usize,
     parallel: bool,
@@ -357,6 +399,9 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             r,
             c,
             k: kernel,
+            row_factor: vec![T::ONE; r],
+            col_factor: vec![T::ONE; c],
+            scaled_v: vec![T::ONE; c],
             big_f: vec![T::ZERO; r],
             big_g: vec![T::ZERO; c],
             u: vec![T::ONE; r],
@@ -364,6 +409,7 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             u_new: vec![T::ONE; r],
             w: vec![T::ZERO; c],
             partials: vec![T::ZERO; chunks * c],
+            partial_sums: vec![T::ZERO; chunks * c],
             stats: vec![Stat::default(); chunks],
             rows_per_chunk,
             parallel: chunks > 1,
@@ -380,7 +426,10 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
     }
 
     /// One exact log-domain iteration from the current duals; rebuilds the kernel.
-    fn log_step(&mut self) {
+    /// Returns `false` where the row pass met a non-finite `F_i` or an entry below `TINY`:
+    /// then the scores may hold a non-finite entry, and a caller that has not checked them
+    /// must.
+    fn log_step(&mut self) -> bool {
         let (m, n, c, rpc) = (self.ck.m, self.ck.n, self.c, self.rows_per_chunk);
         for (fi, ui) in self.big_f.iter_mut().zip(&self.u) {
             *fi += ui.ln();
@@ -391,12 +440,12 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
         let dustbin_row = vec![self.alpha; n];
         let (scores, alpha, log_a, a) = (self.scores, self.alpha, &self.ck.log_a, &self.ck.a);
         let big_g = &self.big_g;
-        // Per row: `a_i / sum_j K'_ij` and `min_j K'_ij` of the row pass's kernel `K'`.
+        // Per row: `r_i = a_i / sum_j K'_ij` and `min_j K'_ij` of the row pass's kernel `K'`.
         let mut row_scale = vec![(T::ZERO, T::ZERO); self.r];
 
         // F_i = log a_i - logsumexp_j (S_ij + G_j), with row i of K as scratch: it keeps
-        // K'_ij = exp(S_ij + G_j - max_j (S_ij + G_j)).
-        let row_pass = |(ch, ((kc, fc), rc)): RowChunk<'_, T>| {
+        // K'_ij = exp(S_ij + G_j - max_j (S_ij + G_j)); column maxima and sums of r_i K'_ij.
+        let row_pass = |(ch, (((kc, fc), rc), (pm, ps))): RowChunk<'_, T>| {
             let rows = RowsOf {
                 scores,
                 dustbin_row: &dustbin_row,
@@ -405,13 +454,18 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
                 c,
                 first: ch * rpc,
             };
-            log_rows(&rows, kc, fc, rc, big_g, alpha, log_a, a);
+            log_rows(&rows, kc, fc, rc, pm, ps, big_g, alpha, log_a, a);
         };
         if self.parallel {
             self.k
                 .par_chunks_mut(rpc * c)
                 .zip(self.big_f.par_chunks_mut(rpc))
                 .zip(row_scale.par_chunks_mut(rpc))
+                .zip(
+                    self.partials
+                        .par_chunks_mut(c)
+                        .zip(self.partial_sums.par_chunks_mut(c)),
+                )
                 .enumerate()
                 .for_each(row_pass);
         } else {
@@ -419,103 +473,126 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
                 .chunks_mut(rpc * c)
                 .zip(self.big_f.chunks_mut(rpc))
                 .zip(row_scale.chunks_mut(rpc))
+                .zip(
+                    self.partials
+                        .chunks_mut(c)
+                        .zip(self.partial_sums.chunks_mut(c)),
+                )
                 .enumerate()
                 .for_each(row_pass);
         }
+        let finite = self.big_f.iter().all(|f| f.is_finite());
+        let rescale = finite && row_scale.iter().all(|&(_, lowest)| lowest >= T::TINY);
 
-        // Column maxima c_j = max_i (S_ij + F_i), per chunk then reduced.
-        let big_f = &self.big_f;
-        let max_pass = |(ch, pc): (usize, &mut [T])| {
-            let rows = RowsOf {
-                scores,
-                dustbin_row: &dustbin_row,
-                m,
-                n,
-                c,
-                first: ch * rpc,
-            };
-            column_max_rows(&rows, ((ch + 1) * rpc).min(m + 1), big_f, alpha, pc);
-        };
-        if self.parallel {
-            self.partials
-                .par_chunks_mut(c)
-                .enumerate()
-                .for_each(max_pass);
-        } else {
-            self.partials.chunks_mut(c).enumerate().for_each(max_pass);
-        }
-        let mut col_max = self.partials[..c].to_vec();
-        for p in self.partials.chunks(c).skip(1) {
-            for (mj, pj) in col_max.iter_mut().zip(p) {
-                *mj = mj.max(*pj);
+        if rescale {
+            // c_j = log M_j - G_j with M_j = max_i r_i K'_ij; K = diag(r) K' diag(1 / M),
+            // whose column sums are (sum_i r_i K'_ij) / M_j. The factors stay finite:
+            // K'_ij >= TINY and r_i >= a_i / (n + 1) bound M_j from below.
+            let mut col_max = self.partials[..c].to_vec();
+            for p in self.partials.chunks(c).skip(1) {
+                for (mj, pj) in col_max.iter_mut().zip(p) {
+                    *mj = mj.max(*pj);
+                }
             }
-        }
-
-        // K_ij = exp(S_ij + F_i - c_j) and its column sums. Where every K'_ij is a normal
-        // number of at least TINY, K_ij = K'_ij (a_i / sum_j K'_ij) exp(-G_j - c_j) rescales
-        // the row pass's kernel with one product per entry instead of an exponential (the
-        // factors stay finite: K_ij <= 1 and K'_ij >= TINY bound exp(-G_j - c_j) by
-        // (n + 1) / TINY).
-        let cm = &col_max;
-        let rescale = row_scale.iter().all(|&(_, lowest)| lowest >= T::TINY);
-        let col_scale: Vec<T> = if rescale {
-            big_g
-                .iter()
-                .zip(cm)
-                .map(|(gj, cj)| (-(*gj + *cj)).exp())
-                .collect()
+            self.w.copy_from_slice(&self.partial_sums[..c]);
+            for p in self.partial_sums.chunks(c).skip(1) {
+                add_assign(p, &mut self.w);
+            }
+            for j in 0..c {
+                let mj = col_max[j];
+                self.big_g[j] = self.big_g[j] - mj.ln();
+                self.col_factor[j] = T::ONE / mj;
+                self.w[j] = self.w[j] / mj;
+                self.v[j] = self.ck.b[j] / self.w[j];
+            }
+            for (fi, (scale, _)) in self.row_factor.iter_mut().zip(&row_scale) {
+                *fi = *scale;
+            }
         } else {
-            Vec::new()
-        };
-        let rows_scale = row_scale.as_slice();
-        let rebuild_pass = |(ch, (kc, pc)): (usize, (&mut [T], &mut [T]))| {
-            let rows = RowsOf {
-                scores,
-                dustbin_row: &dustbin_row,
-                m,
-                n,
-                c,
-                first: ch * rpc,
+            // Column maxima c_j = max_i (S_ij + F_i) from the scores, per chunk then
+            // reduced, and K_ij = exp(S_ij + F_i - c_j) with its column sums.
+            let big_f = &self.big_f;
+            let max_pass = |(ch, pc): (usize, &mut [T])| {
+                let rows = RowsOf {
+                    scores,
+                    dustbin_row: &dustbin_row,
+                    m,
+                    n,
+                    c,
+                    first: ch * rpc,
+                };
+                column_max_rows(&rows, ((ch + 1) * rpc).min(m + 1), big_f, alpha, pc);
             };
-            let by_scaling = rescale.then_some((rows_scale, col_scale.as_slice()));
-            rebuild_rows(&rows, kc, pc, by_scaling, big_f, cm, alpha);
-        };
-        if self.parallel {
-            self.k
-                .par_chunks_mut(rpc * c)
-                .zip(self.partials.par_chunks_mut(c))
-                .enumerate()
-                .for_each(rebuild_pass);
-        } else {
-            self.k
-                .chunks_mut(rpc * c)
-                .zip(self.partials.chunks_mut(c))
-                .enumerate()
-                .for_each(rebuild_pass);
-        }
-        self.reduce_partials();
-        for j in 0..c {
-            self.big_g[j] = -col_max[j];
-            self.v[j] = self.ck.b[j] / self.w[j];
+            if self.parallel {
+                self.partials
+                    .par_chunks_mut(c)
+                    .enumerate()
+                    .for_each(max_pass);
+            } else {
+                self.partials.chunks_mut(c).enumerate().for_each(max_pass);
+            }
+            let mut col_max = self.partials[..c].to_vec();
+            for p in self.partials.chunks(c).skip(1) {
+                for (mj, pj) in col_max.iter_mut().zip(p) {
+                    *mj = mj.max(*pj);
+                }
+            }
+            let cm = &col_max;
+            let rebuild_pass = |(ch, (kc, pc)): (usize, (&mut [T], &mut [T]))| {
+                let rows = RowsOf {
+                    scores,
+                    dustbin_row: &dustbin_row,
+                    m,
+                    n,
+                    c,
+                    first: ch * rpc,
+                };
+                rebuild_rows(&rows, kc, pc, big_f, cm, alpha);
+            };
+            if self.parallel {
+                self.k
+                    .par_chunks_mut(rpc * c)
+                    .zip(self.partials.par_chunks_mut(c))
+                    .enumerate()
+                    .for_each(rebuild_pass);
+            } else {
+                self.k
+                    .chunks_mut(rpc * c)
+                    .zip(self.partials.chunks_mut(c))
+                    .enumerate()
+                    .for_each(rebuild_pass);
+            }
+            self.reduce_partials();
+            for j in 0..c {
+                self.big_g[j] = -col_max[j];
+                self.v[j] = self.ck.b[j] / self.w[j];
+            }
+            self.row_factor.fill(T::ONE);
+            self.col_factor.fill(T::ONE);
         }
         self.u.fill(T::ONE);
+        rescale
     }
 
     /// One exp-domain iteration; reports convergence of the current iterate or the need
     /// for a log step instead of applying an unsafe update.
     fn exp_iteration(&mut self, tolerance: f64) -> Step {
         let (c, rpc) = (self.c, self.rows_per_chunk);
-        let (v, a) = (&self.v, &self.ck.a);
+        for ((sv, vj), ej) in self.scaled_v.iter_mut().zip(&self.v).zip(&self.col_factor) {
+            *sv = *vj * *ej;
+        }
+        let (ev, a) = (&self.scaled_v, &self.ck.a);
         let (lo, hi) = (T::ONE / T::ABSORB, T::ABSORB);
-        let pass = |(ch, (((kc, uc), unc), (pc, sc))): IterChunk<'_, T>| {
+        let pass = |(ch, ((((kc, rfc), uc), unc), (pc, sc))): IterChunk<'_, T>| {
             // A named `#[inline(always)]` function compiled once more with AVX2 + FMA: a
             // closure handed to a dispatcher is not reliably inlined into it, and then
             // runs at the baseline's SSE2 width.
-            sc[0] = exp_iteration_rows(kc, uc, unc, pc, v, &a[ch * rpc..], c, (lo, hi));
+            sc[0] = exp_iteration_rows(kc, rfc, uc, unc, pc, ev, &a[ch * rpc..], c, (lo, hi));
         };
         if self.parallel {
             self.k
                 .par_chunks(rpc * c)
+                .zip(self.row_factor.par_chunks(rpc))
                 .zip(self.u.par_chunks(rpc))
                 .zip(self.u_new.par_chunks_mut(rpc))
                 .zip(
@@ -528,6 +605,7 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
         } else {
             self.k
                 .chunks(rpc * c)
+                .zip(self.row_factor.chunks(rpc))
                 .zip(self.u.chunks(rpc))
                 .zip(self.u_new.chunks_mut(rpc))
                 .zip(self.partials.chunks_mut(c).zip(self.stats.chunks_mut(1)))
@@ -542,6 +620,9 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             return Step::Absorb;
         }
         self.reduce_partials();
+        for (wj, ej) in self.w.iter_mut().zip(&self.col_factor) {
+            *wj = *wj * *ej;
+        }
         if self.w.iter().zip(&self.ck.b).any(|(wj, bj)| {
             let vj = *bj / *wj;
             !(*wj > T::TINY && vj <= hi && vj >= lo)
@@ -559,9 +640,22 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
     fn finish(mut self, iterations: usize, tolerance: f64) -> SinkhornOutput<T> {
         let (c, rpc) = (self.c, self.rows_per_chunk);
         let mut row_sums = vec![T::ZERO; self.r];
-        let (u, v) = (&self.u, &self.v);
+        // P = diag(u o r) K' diag(e o v).
+        let ur: Vec<T> = self
+            .u
+            .iter()
+            .zip(&self.row_factor)
+            .map(|(ui, ri)| *ui * *ri)
+            .collect();
+        let ev: Vec<T> = self
+            .v
+            .iter()
+            .zip(&self.col_factor)
+            .map(|(vj, ej)| *vj * *ej)
+            .collect();
+        let (ur, ev) = (&ur, &ev);
         let pass = |(ch, ((kc, rc), pc)): FinishChunk<'_, T>| {
-            finish_rows(kc, rc, pc, &u[ch * rpc..], v, c);
+            finish_rows(kc, rc, pc, &ur[ch * rpc..], ev, c);
         };
         if self.parallel {
             self.k

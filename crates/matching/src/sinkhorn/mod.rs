@@ -253,6 +253,24 @@ pub(crate) fn check<T: SinkhornScalar>(
     problem: &SinkhornProblem<'_, T>,
     options: &SinkhornOptions,
 ) -> Result<Checked<T>, MatchingError> {
+    let checked = check_all_but_scores(problem, options)?;
+    check_scores(problem)?;
+    Ok(checked)
+}
+
+/// The finiteness check of the scores, the one part of [`check`] that reads all `m x n` of
+/// them; the fast path folds it into its first pass and calls this only to name the entry.
+pub(crate) fn check_scores<T: SinkhornScalar>(
+    problem: &SinkhornProblem<'_, T>,
+) -> Result<(), MatchingError> {
+    check_finite("sinkhorn scores", problem.scores)
+}
+
+/// [`check`] without reading the scores: shapes, options, dustbin score and marginals.
+pub(crate) fn check_all_but_scores<T: SinkhornScalar>(
+    problem: &SinkhornProblem<'_, T>,
+    options: &SinkhornOptions,
+) -> Result<Checked<T>, MatchingError> {
     let (m, n) = (problem.rows, problem.cols);
     if m == 0 || n == 0 {
         return Err(MatchingError::Empty {
@@ -278,7 +296,6 @@ pub(crate) fn check<T: SinkhornScalar>(
             value: options.tolerance,
         });
     }
-    check_finite("sinkhorn scores", problem.scores)?;
     check_finite("sinkhorn dustbin score", &[problem.dustbin])?;
     let (a, b) = match problem.marginals {
         Marginals::Slack => {
