@@ -100,7 +100,9 @@ impl BasicBlock {
     }
 }
 
-/// The three feature maps of a batch of frames.
+/// The three feature maps of a batch of frames. `fine` and `coarse` have channels-last
+/// strides (the stem's layout; `contiguous()` gives the standard one), `features` the
+/// standard layout.
 #[derive(Debug)]
 pub struct BackboneFeatures {
     /// `[N, 64, H/2, W/2]`: after `conv1`, `bn1`, `relu`.
@@ -184,13 +186,18 @@ impl ResNetStem {
             xs
         };
         let bn_train = train && !self.config.freeze_batch_norm;
+        // The stem runs channels-last (NHWC strides under the NCHW shape, which every op
+        // here keeps): libtorch's max-pool is vectorized only in that layout (an NCHW
+        // max-pool of two 256 x 256 frames took 8.9 ms, channels-last 0.5), and oneDNN's
+        // convolutions prefer it. `features` is returned in the standard layout.
+        let xs = xs.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2]);
         let fine = xs.apply(&self.conv1).apply_t(&self.bn1, bn_train).relu();
         let mut coarse = fine.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
         for block in &self.layer1 {
             coarse = block.forward_t(&coarse, bn_train);
         }
         let pooled = fine.avg_pool2d([2, 2], [2, 2], [0, 0], false, true, None::<i64>);
-        let features = Tensor::cat(&[&pooled, &coarse], 1);
+        let features = Tensor::cat(&[&pooled, &coarse], 1).contiguous();
         Ok(BackboneFeatures {
             fine,
             coarse,
