@@ -137,6 +137,9 @@ pub fn anchor_mean_distance(
 fn mean_distance(points: &Tensor, anchors: &Tensor, anchor_valid: &Tensor) -> (Tensor, Tensor) {
     let counts = anchor_valid.sum_dim_intlist([1].as_slice(), false, Kind::Float);
     let has_anchor = counts.gt(0.5);
+    if let Some(rho) = mean_distance_on_host(points, anchors, anchor_valid) {
+        return (rho, has_anchor);
+    }
     // |p - a|^2 = |p|^2 + |a|^2 - 2 p.a keeps memory at N*P*K instead of N*P*K*3.
     let pp = points
         .square()
@@ -149,6 +152,67 @@ fn mean_distance(points: &Tensor, anchors: &Tensor, anchor_valid: &Tensor) -> (T
     let weighted =
         (dist * anchor_valid.unsqueeze(1)).sum_dim_intlist([-1].as_slice(), false, Kind::Float);
     (weighted / counts.clamp_min(1.0).unsqueeze(1), has_anchor)
+}
+
+/// [`mean_distance`]'s `rho` computed on the host where nothing asks for its gradient and
+/// the tensors live on the CPU (`None` otherwise): each distance `|x_p - a_k|` directly,
+/// the pixels of a frame in one vectorized sweep per anchor, instead of libtorch's seven
+/// passes over an `N x P x K` tensor (at 256 x 256 input, 2 frames and 64 anchors, 2M
+/// distances). The direct difference is also free of the cancellation in
+/// `|p|^2 + |a|^2 - 2 p.a`, so values agree with the tensor form to its rounding.
+fn mean_distance_on_host(
+    points: &Tensor,
+    anchors: &Tensor,
+    anchor_valid: &Tensor,
+) -> Option<Tensor> {
+    let on_cpu = [points, anchors, anchor_valid]
+        .iter()
+        .all(|t| t.device() == tch::Device::Cpu);
+    if !on_cpu || points.requires_grad() || anchors.requires_grad() {
+        return None;
+    }
+    let (n, p, k) = (points.size()[0], points.size()[1], anchors.size()[1]);
+    // Channel-major [N, 3, P]: the layout `AnchorGeometry::flatten` permuted from.
+    let coords = Vec::<f32>::try_from(
+        points
+            .to_kind(Kind::Float)
+            .permute([0, 2, 1])
+            .contiguous()
+            .view([-1]),
+    )
+    .ok()?;
+    let anchor_coords =
+        Vec::<f32>::try_from(anchors.to_kind(Kind::Float).contiguous().view([-1])).ok()?;
+    let valid =
+        Vec::<f32>::try_from(anchor_valid.to_kind(Kind::Float).contiguous().view([-1])).ok()?;
+    let (n, p, k) = (
+        usize::try_from(n).ok()?,
+        usize::try_from(p).ok()?,
+        usize::try_from(k).ok()?,
+    );
+    let mut rho = vec![0.0f32; n * p];
+    for (frame, out) in rho.chunks_mut(p.max(1)).enumerate().take(n) {
+        let base = frame * 3 * p;
+        let (xs, rest) = coords[base..base + 3 * p].split_at(p);
+        let (ys, zs) = rest.split_at(p);
+        let mut count = 0.0f32;
+        for a in 0..k {
+            if valid[frame * k + a] <= 0.5 {
+                continue;
+            }
+            count += 1.0;
+            let [ax, ay, az] = [0, 1, 2].map(|c| anchor_coords[(frame * k + a) * 3 + c]);
+            for (((o, x), y), z) in out.iter_mut().zip(xs).zip(ys).zip(zs) {
+                let (dx, dy, dz) = (x - ax, y - ay, z - az);
+                *o += (dx * dx + dy * dy + dz * dz).max(1e-12).sqrt();
+            }
+        }
+        let scale = 1.0 / count.max(1.0);
+        for o in out.iter_mut() {
+            *o *= scale;
+        }
+    }
+    Some(Tensor::from_slice(&rho).view([n as i64, p as i64]))
 }
 
 /// The sinusoidal encoding of `x` (any shape `S`) with `dim` channels: `[S.., dim]`, sine and
@@ -193,6 +257,30 @@ mod tests {
         let rho: Vec<f32> = Vec::try_from(rho.flatten(0, -1)).unwrap();
         approx::assert_relative_eq!(rho[0], 3.0, epsilon = 1e-5);
         approx::assert_relative_eq!(rho[1], (0.0 + 26f32.sqrt()) / 2.0, epsilon = 1e-5);
+    }
+
+    #[test]
+    fn host_mean_distance_equals_the_tensor_form() {
+        let (n, p, k) = (2, 300, 7);
+        let points = Tensor::rand([n, p, 3], (Kind::Float, Device::Cpu)) * 4.0 - 2.0;
+        let anchors = Tensor::rand([n, k, 3], (Kind::Float, Device::Cpu)) * 4.0 - 2.0;
+        let valid = Tensor::from_slice(&[
+            1.0f32, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        ])
+        .view([n, k]);
+        let host = mean_distance_on_host(&points, &anchors, &valid).unwrap();
+        // A gradient request sends the same inputs through the tensor form.
+        let tracked = points.copy().set_requires_grad(true);
+        assert!(mean_distance_on_host(&tracked, &anchors, &valid).is_none());
+        let (tensor, has_anchor) = mean_distance(&tracked, &anchors, &valid);
+        let error = (&host - tensor.detach()).abs().max().double_value(&[]);
+        assert!(error < 1e-5, "{error}");
+        // Frame 1 has no valid anchor: rho = 0 there, as in the tensor form.
+        assert_eq!(host.get(1).abs().sum(Kind::Float).double_value(&[]), 0.0);
+        assert_eq!(
+            Vec::<bool>::try_from(has_anchor).unwrap(),
+            vec![true, false]
+        );
     }
 
     #[test]
