@@ -73,6 +73,26 @@ fn upsampled_rows(rows: &Tensor, h: i64, w: i64, pixels: &[i64]) -> Tensor {
         }
     }
     let device = rows.device();
+    // Without a gradient to track, the taps are summed on the host: one pass over the
+    // output instead of four gathers, four products and three sums over `[P, C]` tensors.
+    if device == tch::Device::Cpu && !rows.requires_grad() {
+        let channels = usize::try_from(rows.size()[1]).unwrap_or(0);
+        if let Ok(source) = Vec::<f32>::try_from(rows.to_kind(Kind::Float).contiguous().view([-1]))
+        {
+            let mut out = vec![0.0f32; count * channels];
+            for (pixel, row) in out.chunks_mut(channels.max(1)).enumerate() {
+                for (index, weight) in index.iter().zip(&weight) {
+                    let start = usize::try_from(index[pixel]).unwrap_or(0) * channels;
+                    let tap = &source[start..start + channels];
+                    let wt = weight[pixel];
+                    for (o, x) in row.iter_mut().zip(tap) {
+                        *o += x * wt;
+                    }
+                }
+            }
+            return Tensor::from_slice(&out).view([count as i64, channels as i64]);
+        }
+    }
     let mut out: Option<Tensor> = None;
     for (index, weight) in index.iter().zip(&weight) {
         let index = Tensor::from_slice(index).to_device(device);
@@ -355,8 +375,11 @@ mod tests {
         let up = map.upsample_bilinear2d([2 * h, 2 * w], false, None, None);
         let rows = map.view([c, h * w]).transpose(0, 1).contiguous();
         let every: Vec<i64> = (0..4 * h * w).collect();
-        let sparse = upsampled_rows(&rows, h, w, &every);
-        assert!(max_abs_diff(&sparse, &gathered(&up, 0, &every)) < 1e-6);
+        // Without a gradient the taps are summed on the host, with one through tensors.
+        let host = upsampled_rows(&rows, h, w, &every);
+        let tracked = upsampled_rows(&rows.copy().set_requires_grad(true), h, w, &every);
+        assert!(max_abs_diff(&host, &gathered(&up, 0, &every)) < 1e-6);
+        assert!(max_abs_diff(&tracked.detach(), &host) == 0.0);
     }
 
     fn geometry_tensors(n: i64, h: i64, w: i64, k: i64) -> (Tensor, Tensor, Tensor) {
