@@ -367,6 +367,26 @@ struct State<'a, T> {
     parallel: bool,
 }
 
+/// Sums per-chunk accumulators (`partials`, chunks of `out.len()`) into `out`, in chunk order.
+fn sum_of_partials<T: SinkhornScalar>(partials: &[T], out: &mut [T]) {
+    let c = out.len();
+    out.copy_from_slice(&partials[..c]);
+    for p in partials.chunks(c).skip(1) {
+        add_assign(p, out);
+    }
+}
+
+/// Element-wise maximum over per-chunk accumulators of length `c`.
+fn max_of_partials<T: SinkhornScalar>(partials: &[T], c: usize) -> Vec<T> {
+    let mut out = partials[..c].to_vec();
+    for p in partials.chunks(c).skip(1) {
+        for (mj, pj) in out.iter_mut().zip(p) {
+            *mj = mj.max(*pj);
+        }
+    }
+    out
+}
+
 /// The first `n` augmented scores of row `i` (the last one is always `alpha`).
 #[inline(always)]
 fn score_row<'s, T>(
@@ -418,11 +438,7 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
 
     /// Sums the per-chunk accumulators into `w` in chunk order.
     fn reduce_partials(&mut self) {
-        let c = self.c;
-        self.w.copy_from_slice(&self.partials[..c]);
-        for p in self.partials.chunks(c).skip(1) {
-            add_assign(p, &mut self.w);
-        }
+        sum_of_partials(&self.partials, &mut self.w);
     }
 
     /// One exact log-domain iteration from the current duals; rebuilds the kernel.
@@ -488,16 +504,8 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             // c_j = log M_j - G_j with M_j = max_i r_i K'_ij; K = diag(r) K' diag(1 / M),
             // whose column sums are (sum_i r_i K'_ij) / M_j. The factors stay finite:
             // K'_ij >= TINY and r_i >= a_i / (n + 1) bound M_j from below.
-            let mut col_max = self.partials[..c].to_vec();
-            for p in self.partials.chunks(c).skip(1) {
-                for (mj, pj) in col_max.iter_mut().zip(p) {
-                    *mj = mj.max(*pj);
-                }
-            }
-            self.w.copy_from_slice(&self.partial_sums[..c]);
-            for p in self.partial_sums.chunks(c).skip(1) {
-                add_assign(p, &mut self.w);
-            }
+            let col_max = max_of_partials(&self.partials, c);
+            sum_of_partials(&self.partial_sums, &mut self.w);
             for j in 0..c {
                 let mj = col_max[j];
                 self.big_g[j] = self.big_g[j] - mj.ln();
@@ -531,12 +539,7 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             } else {
                 self.partials.chunks_mut(c).enumerate().for_each(max_pass);
             }
-            let mut col_max = self.partials[..c].to_vec();
-            for p in self.partials.chunks(c).skip(1) {
-                for (mj, pj) in col_max.iter_mut().zip(p) {
-                    *mj = mj.max(*pj);
-                }
-            }
+            let col_max = max_of_partials(&self.partials, c);
             let cm = &col_max;
             let rebuild_pass = |(ch, (kc, pc)): (usize, (&mut [T], &mut [T]))| {
                 let rows = RowsOf {
