@@ -41,6 +41,11 @@ pub struct Args {
     /// the run's `amendments.jsonl`); the validation source and the rest must still match.
     #[arg(long, requires = "resume")]
     amend_sources: bool,
+    /// With --resume: go on with another `optim.freeze_backbone` / `optim.backbone_weights`
+    /// (a newly named `backbone_weights` replaces the checkpoint's backbone; recorded in the
+    /// run's `amendments.jsonl`).
+    #[arg(long, requires = "resume")]
+    amend_backbone: bool,
     /// Train until this many steps are done in total (default: optim.steps).
     #[arg(long)]
     steps: Option<usize>,
@@ -181,6 +186,7 @@ pub fn run(args: Args) -> Result<()> {
         amend: anchorreg_trainer::train::Amendable {
             pipeline: args.amend_pipeline,
             sources: args.amend_sources,
+            backbone: args.amend_backbone,
         },
     };
     let bar = crate::progress::Bar::new(!args.no_progress);

@@ -319,8 +319,9 @@ impl FeatureNetwork {
     }
 
     /// As [`Self::load_weights`], but the checkpoint may have been trained with another
-    /// attention kernel (`attention.mode`): the kernel holds no parameters, so a network
-    /// trained with one starts training with the other (a warm start).
+    /// attention kernel (`attention.mode`) or batch-norm mode (`backbone.freeze_batch_norm`):
+    /// neither holds parameters, so a network trained one way starts training the other
+    /// (a warm start).
     pub fn load_weights_any_kernel(&mut self, path: impl AsRef<Path>) -> Result<()> {
         self.load_weights_matching(path.as_ref(), true)
     }
@@ -330,6 +331,7 @@ impl FeatureNetwork {
         let mut meta = read_metadata(path)?;
         if any_kernel {
             meta.config.attention.mode = self.config.attention.mode;
+            meta.config.backbone.freeze_batch_norm = self.config.backbone.freeze_batch_norm;
         }
         if meta.config != self.config {
             let to_value = |c: &NetworkConfig| serde_json::to_value(c).unwrap_or_default();
@@ -387,6 +389,42 @@ impl FeatureNetwork {
             }
         }
         copy_into(&mut variables, stored, file, |name| name.to_string())
+    }
+
+    /// Loads only the backbone (`backbone.*`: the stem's weights and batch-norm statistics)
+    /// from a checkpoint or model's `network.safetensors`, leaving the rest of this network
+    /// as it is. The file's configuration is not compared (the stem's variables are the same
+    /// under every configuration); a missing, misshapen or non-finite backbone tensor is an
+    /// error naming it and the file.
+    pub fn load_backbone_weights(&mut self, path: impl AsRef<Path>) -> Result<()> {
+        let path = path.as_ref();
+        check_extension(path)?;
+        let stored = read_tensors(path)?;
+        let mut variables: Vec<(String, Tensor)> = self
+            .vs
+            .variables()
+            .into_iter()
+            .filter(|(name, _)| name.starts_with("backbone."))
+            .collect();
+        variables.sort_by(|a, b| a.0.cmp(&b.0));
+        for (name, var) in &variables {
+            let src = stored
+                .get(name)
+                .ok_or_else(|| NetworkError::MissingTensor {
+                    tensor: name.clone(),
+                    file: path.to_path_buf(),
+                })?;
+            if src.size() != var.size() {
+                return Err(NetworkError::TensorShapeMismatch {
+                    tensor: name.clone(),
+                    file: path.to_path_buf(),
+                    expected: var.size(),
+                    found: src.size(),
+                });
+            }
+            check_finite(name, src, path)?;
+        }
+        copy_into(&mut variables, &stored, path, |name| name.to_string())
     }
 
     /// Imports torchvision ResNet-18 weights into the backbone from a safetensors file whose

@@ -54,6 +54,13 @@ impl Adam {
         self.step
     }
 
+    /// Drops the moments of the parameters `keep` rejects (e.g. a backbone frozen at a
+    /// resume: it takes no more updates, so its moments would only be carried along).
+    pub fn retain(&mut self, keep: impl Fn(&str) -> bool) {
+        self.first_moments.retain(|name, _| keep(name));
+        self.second_moments.retain(|name, _| keep(name));
+    }
+
     /// Applies one update to `params` (name, tensor) in place, given their gradients in
     /// the same order. Non-finite gradients are rejected before anything changes.
     pub fn step(

@@ -305,6 +305,18 @@ pub struct OptimConfig {
     /// optimizer starts fresh. Absent: the seeded initialization.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial_weights: Option<String>,
+    /// Keep the backbone (the ResNet stem: `conv1`, `bn1`, `layer1`) as it starts, its
+    /// weights and its batch-norm statistics: only the attention, the heads, the learned
+    /// scalars and the pose GRU train. Beyond the paper, for fine-tuning a warm-started
+    /// network on little real video (docs/method.md, "Training on real video").
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub freeze_backbone: bool,
+    /// Backbone weights (`network.safetensors` of a checkpoint or model directory, or the
+    /// directory) loaded over the initial ones when a fresh run starts, or over the
+    /// checkpoint's when a resume amends the backbone (`train --amend-backbone`). Absent:
+    /// the backbone as initialized.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backbone_weights: Option<String>,
     /// A cosine decay of the learning rate (absent: the paper's constant rate). Like
     /// `steps`, it may change when a run resumes (the change is recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -427,6 +439,8 @@ impl TrainConfig {
                 checkpoint_every: 1000,
                 seed: 0,
                 initial_weights: None,
+                freeze_backbone: false,
+                backbone_weights: None,
                 learning_rate_decay: None,
             },
         }

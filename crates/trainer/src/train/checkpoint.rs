@@ -134,7 +134,9 @@ pub fn load(
     config: &TrainConfig,
 ) -> Result<(Adam, TrainState), TrainerError> {
     let state = read_state(dir)?;
-    net.load_weights(dir.join("network.safetensors"))?;
+    // Any kernel and batch-norm mode: a resume may freeze the backbone (and its batch
+    // norms), which changes no parameter; the run's configuration was compared already.
+    net.load_weights_any_kernel(dir.join("network.safetensors"))?;
     let o = &config.optim;
     let mut optimizer = adam::Adam::new(o.learning_rate, o.betas, o.epsilon);
     optimizer.load(&dir.join("adam.safetensors"))?;

@@ -54,6 +54,19 @@ pub struct Amendment {
     /// The training sources before and after, where they changed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sources: Option<SourcesChange>,
+    /// The backbone's treatment after the resume, where it changed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backbone: Option<BackboneChange>,
+}
+
+/// A change of `optim.freeze_backbone` or `optim.backbone_weights` at a resume.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BackboneChange {
+    /// Whether the backbone is frozen from the resume on.
+    pub frozen: bool,
+    /// The weights the backbone was replaced by at the resume (absent: the checkpoint's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<String>,
 }
 
 /// A change of `data.sources` at a resume.
@@ -167,7 +180,13 @@ pub fn run_with_progress(
             let decay_before = stored.optim.learning_rate_decay;
             let decay_after = config.optim.learning_rate_decay;
             let sources_changed = stored.data.sources != config.data.sources;
-            if stored.pipeline != config.pipeline || decay_before != decay_after || sources_changed
+            let weights_changed = stored.optim.backbone_weights != config.optim.backbone_weights;
+            let backbone_changed =
+                weights_changed || stored.optim.freeze_backbone != config.optim.freeze_backbone;
+            if stored.pipeline != config.pipeline
+                || decay_before != decay_after
+                || sources_changed
+                || backbone_changed
             {
                 let mut log = JsonLines::open(&run_dir.join(AMENDMENTS_FILE), trainer.step() + 1)?;
                 log.write(&Amendment {
@@ -181,6 +200,14 @@ pub fn run_with_progress(
                     sources: sources_changed.then(|| SourcesChange {
                         before: stored.data.sources.clone(),
                         after: config.data.sources.clone(),
+                    }),
+                    backbone: backbone_changed.then(|| BackboneChange {
+                        frozen: config.optim.freeze_backbone,
+                        weights: config
+                            .optim
+                            .backbone_weights
+                            .clone()
+                            .filter(|_| weights_changed),
                     }),
                 })?;
             }

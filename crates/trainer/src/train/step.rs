@@ -49,7 +49,33 @@ pub fn network_config(config: &TrainConfig) -> NetworkConfig {
         NetworkConfig::without_distance_embedding()
     };
     network.attention.mode = config.pipeline.attention.mode();
+    // A frozen backbone keeps its batch-norm statistics too, not only its weights.
+    network.backbone.freeze_batch_norm |= config.optim.freeze_backbone;
     network
+}
+
+/// The weights file a configured path names: the path itself, or a directory's
+/// `network.safetensors`.
+fn weights_file(path: &str) -> std::path::PathBuf {
+    let path = Path::new(path);
+    if path.is_dir() {
+        path.join("network.safetensors")
+    } else {
+        path.to_path_buf()
+    }
+}
+
+/// The prefix of the backbone's variable names (torchvision's, under `backbone.`).
+const BACKBONE_PREFIX: &str = "backbone.";
+
+/// Takes the backbone's variables out of the gradient (`optim.freeze_backbone`): autograd
+/// then records nothing of the stem, so its backward pass is not run at all.
+fn freeze_backbone(net: &FeatureNetwork) {
+    for (name, variable) in net.var_store().variables() {
+        if name.starts_with(BACKBONE_PREFIX) {
+            let _ = variable.set_requires_grad(false);
+        }
+    }
 }
 
 /// The network, the optimizer and the step counter of a run.
@@ -82,6 +108,10 @@ pub struct Amendable {
     /// `data.sources`: the training mixture (sources, their frame ranges, gaps and
     /// weights). The validation source stays, so the validation curve stays one series.
     pub sources: bool,
+    /// `optim.freeze_backbone` and `optim.backbone_weights`: the backbone is frozen (or
+    /// trains again) from the resume on, and a newly named `backbone_weights` replaces the
+    /// checkpoint's backbone; a frozen backbone's Adam moments are dropped.
+    pub backbone: bool,
 }
 
 impl Trainer {
@@ -106,13 +136,13 @@ impl Trainer {
             .as_ref()
             .filter(|_| initial_weights)
         {
-            let path = Path::new(path);
-            let weights = if path.is_dir() {
-                path.join("network.safetensors")
-            } else {
-                path.to_path_buf()
-            };
-            net.load_weights_any_kernel(&weights)?;
+            net.load_weights_any_kernel(weights_file(path))?;
+            if let Some(backbone) = &config.optim.backbone_weights {
+                net.load_backbone_weights(weights_file(backbone))?;
+            }
+        }
+        if config.optim.freeze_backbone {
+            freeze_backbone(&net);
         }
         let o = &config.optim;
         Ok(Self {
@@ -160,6 +190,10 @@ impl Trainer {
         if amendable.sources {
             expected.data.sources = config.data.sources.clone();
         }
+        if amendable.backbone {
+            expected.optim.freeze_backbone = config.optim.freeze_backbone;
+            expected.optim.backbone_weights = config.optim.backbone_weights.clone();
+        }
         if &expected != config {
             let a = toml::Value::try_from(&expected).ok();
             let b = toml::Value::try_from(config).ok();
@@ -172,8 +206,20 @@ impl Trainer {
                 ),
             });
         }
-        let mut trainer = Self::fresh(&stored.config, device, false)?;
-        let (optimizer, state) = checkpoint::load(dir, &mut trainer.net, config)?;
+        // The network as stored, with the backbone frozen (its batch norms too) when the
+        // configuration now says so.
+        let mut build = stored.config.clone();
+        build.optim.freeze_backbone = config.optim.freeze_backbone;
+        let mut trainer = Self::fresh(&build, device, false)?;
+        let (mut optimizer, state) = checkpoint::load(dir, &mut trainer.net, config)?;
+        if config.optim.backbone_weights != stored.config.optim.backbone_weights
+            && let Some(backbone) = &config.optim.backbone_weights
+        {
+            trainer.net.load_backbone_weights(weights_file(backbone))?;
+        }
+        if config.optim.freeze_backbone {
+            optimizer.retain(|name| !name.starts_with(BACKBONE_PREFIX));
+        }
         trainer.optimizer = optimizer;
         trainer.state = TrainState {
             config: config.clone(),

@@ -131,6 +131,60 @@ mod steps {
         assert_eq!(trainer.step(), 5);
     }
 
+    /// The backbone's variables (weights and batch-norm statistics), by name.
+    fn backbone_of(trainer: &Trainer) -> Vec<(String, Tensor)> {
+        let mut vars: Vec<(String, Tensor)> = trainer
+            .network()
+            .var_store()
+            .variables()
+            .into_iter()
+            .filter(|(name, _)| name.starts_with("backbone."))
+            .map(|(name, t)| (name, t.copy()))
+            .collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        vars
+    }
+
+    #[test]
+    fn a_frozen_backbone_keeps_its_weights_and_statistics_while_the_rest_trains() {
+        let _generator = lock_generator();
+        let mut config = tiny_config();
+        config.optim.learning_rate = 1e-3;
+        let clip = fixed_clip(&config);
+        for freeze in [true, false] {
+            config.optim.freeze_backbone = freeze;
+            let mut trainer = Trainer::new(&config, Device::Cpu).unwrap();
+            let backbone = backbone_of(&trainer);
+            assert!(backbone.iter().any(|(n, _)| n.ends_with("running_mean")));
+            let rest = snapshot(&trainer);
+            assert_eq!(
+                trainer
+                    .parameters()
+                    .iter()
+                    .any(|(n, _)| n.starts_with("backbone.")),
+                !freeze
+            );
+            for _ in 0..2 {
+                let record = trainer.train_step(&clip).unwrap();
+                assert!(record.skipped.is_none(), "{:?}", record.skipped);
+            }
+            let changed: Vec<&str> = backbone
+                .iter()
+                .zip(backbone_of(&trainer))
+                .filter(|((_, before), (_, after))| !before.equal(after))
+                .map(|((name, _), _)| name.as_str())
+                .collect();
+            if freeze {
+                assert!(changed.is_empty(), "frozen but changed: {changed:?}");
+                // The heads, attention and scalars still train.
+                assert!(!same(&rest, &snapshot(&trainer)));
+            } else {
+                assert!(changed.iter().any(|n| n.ends_with("conv1.weight")));
+                assert!(changed.iter().any(|n| n.ends_with("running_mean")));
+            }
+        }
+    }
+
     #[test]
     fn gradients_are_clipped_to_the_configured_norm() {
         let _generator = lock_generator();
@@ -285,6 +339,110 @@ mod resume {
         .to_string();
         assert!(err.contains("optim.learning_rate"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The tensors of a checkpoint file whose names start with `prefix`, by name.
+    fn tensors_of(path: &Path, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut tensors: Vec<(String, Tensor)> = Tensor::read_safetensors(path)
+            .unwrap()
+            .into_iter()
+            .filter(|(name, _)| name.starts_with(prefix))
+            .collect();
+        tensors.sort_by(|a, b| a.0.cmp(&b.0));
+        tensors
+    }
+
+    fn same_named(a: &[(String, Tensor)], b: &[(String, Tensor)]) -> bool {
+        a.len() == b.len()
+            && a.iter()
+                .zip(b)
+                .all(|((na, ta), (nb, tb))| na == nb && ta.equal(tb))
+    }
+
+    #[test]
+    fn an_amended_resume_may_freeze_the_backbone_and_replace_it_and_records_it() {
+        let _generator = lock_generator();
+        let dir = scratch("amend-backbone");
+        let donor_dir = scratch("amend-backbone-donor");
+        let config = tiny_config();
+        let options = TrainRunOptions {
+            steps: Some(1),
+            validation_clips: 0,
+            ..TrainRunOptions::default()
+        };
+        run(&config, &dir, &options).unwrap();
+        let mut donor_config = config.clone();
+        donor_config.optim.seed = 9;
+        let donor = Trainer::new(&donor_config, Device::Cpu)
+            .unwrap()
+            .save_checkpoint(&donor_dir)
+            .unwrap();
+        let donor_weights = donor.join("network.safetensors");
+        let mut amended = config.clone();
+        amended.optim.freeze_backbone = true;
+        amended.optim.backbone_weights = Some(donor.to_string_lossy().into_owned());
+        let resume = TrainRunOptions {
+            resume: true,
+            steps: Some(2),
+            ..options
+        };
+        // Without the flag the change is refused, naming the field.
+        let err = run(&amended, &dir, &resume).unwrap_err().to_string();
+        assert!(err.contains("optim.backbone_weights"), "{err}");
+        let backbone_only = Amendable {
+            backbone: true,
+            ..Amendable::default()
+        };
+        let summary = run(
+            &amended,
+            &dir,
+            &TrainRunOptions {
+                amend: backbone_only,
+                ..resume.clone()
+            },
+        )
+        .unwrap();
+        assert_eq!((summary.start_step, summary.end_step), (1, 2));
+        let latest = checkpoint::latest(&dir).unwrap().unwrap();
+        let weights = latest.join("network.safetensors");
+        // The step trained the rest but not the donor's backbone, and Adam keeps no
+        // moments for it.
+        assert!(same_named(
+            &tensors_of(&weights, "backbone."),
+            &tensors_of(&donor_weights, "backbone.")
+        ));
+        assert!(!same_named(
+            &tensors_of(&weights, "coarse_head."),
+            &tensors_of(&donor_weights, "coarse_head.")
+        ));
+        let adam = latest.join("adam.safetensors");
+        assert!(tensors_of(&adam, "m.backbone.").is_empty());
+        assert!(!tensors_of(&adam, "m.coarse_head.").is_empty());
+        let records = amendments(&dir);
+        assert_eq!(records.len(), 1);
+        assert_eq!(records[0].step, 1);
+        let change = records[0].backbone.clone().unwrap();
+        assert!(change.frozen);
+        assert_eq!(change.weights, amended.optim.backbone_weights);
+        // Going on with the same configuration needs no flag, records nothing and leaves
+        // the backbone as it is.
+        run(
+            &amended,
+            &dir,
+            &TrainRunOptions {
+                steps: Some(3),
+                ..resume
+            },
+        )
+        .unwrap();
+        assert_eq!(amendments(&dir).len(), 1);
+        let latest = checkpoint::latest(&dir).unwrap().unwrap();
+        assert!(same_named(
+            &tensors_of(&latest.join("network.safetensors"), "backbone."),
+            &tensors_of(&donor_weights, "backbone.")
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
+        std::fs::remove_dir_all(&donor_dir).unwrap();
     }
 
     #[test]
