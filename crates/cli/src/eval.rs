@@ -78,6 +78,11 @@ pub struct Args {
     /// without one an untrained network with seed 0 is evaluated.
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// Replace the model's backbone (the ResNet stem's weights and batch-norm statistics)
+    /// by another checkpoint's or model's (a directory or its `network.safetensors`): tells
+    /// which part of a model a result comes from.
+    #[arg(long, value_name = "CHECKPOINT")]
+    backbone_from: Option<PathBuf>,
     /// Where the network runs: `auto` (CUDA device 0 when libtorch sees one), `cpu`,
     /// `cuda` or `cuda:N`.
     #[arg(long, default_value = "auto")]
@@ -182,8 +187,24 @@ fn open(args: &Args) -> Result<Vec<Sequence>> {
     })
 }
 
-/// The network and, where known, the configuration it was trained with.
+/// The network and, where known, the configuration it was trained with; with
+/// `--backbone-from`, its backbone replaced.
 fn model(args: &Args) -> Result<(FeatureNetwork, Option<TrainConfig>, String)> {
+    let (mut net, config, name) = trained_model(args)?;
+    if let Some(path) = &args.backbone_from {
+        let file = if path.is_dir() {
+            path.join("network.safetensors")
+        } else {
+            path.clone()
+        };
+        net.load_backbone_weights(&file)
+            .with_context(|| format!("--backbone-from {}", file.display()))?;
+    }
+    Ok((net, config, name))
+}
+
+/// The network of `--checkpoint` and, where known, the configuration it was trained with.
+fn trained_model(args: &Args) -> Result<(FeatureNetwork, Option<TrainConfig>, String)> {
     let device = crate::device::resolve(args.device)?;
     Ok(match &args.checkpoint {
         // The test-time path needs no training configuration: a bare weights file will do.

@@ -260,3 +260,56 @@ fn torchvision_import_names_a_missing_tensor() {
     }
     assert_eq!(net.initialization().backbone, BackboneInit::Kaiming);
 }
+
+/// Deep copies of a network's variables, by name.
+fn snapshot(net: &FeatureNetwork) -> std::collections::HashMap<String, Tensor> {
+    net.var_store()
+        .variables()
+        .into_iter()
+        .map(|(name, t)| (name, t.copy()))
+        .collect()
+}
+
+#[test]
+fn only_the_backbone_is_taken_from_another_checkpoint() {
+    let _generator = common::lock_generator();
+    let dir = scratch_dir("backbone-only");
+    let path = dir.join("donor.safetensors");
+    // The donor's configuration differs outside the backbone: it is not compared.
+    let mut config = NetworkConfig::default();
+    config.pose_gru.hidden_dim = 64;
+    let donor = FeatureNetwork::with_seed(&config, Device::Cpu, 41).unwrap();
+    donor.save(&path).unwrap();
+    let mut net = network(42);
+    let before = snapshot(&net);
+    net.load_backbone_weights(&path).unwrap();
+    let theirs = donor.var_store().variables();
+    for (name, t) in net.var_store().variables() {
+        if name.starts_with("backbone.") {
+            assert!(common::bit_equal(&t, &theirs[&name]), "{name} not taken");
+        } else {
+            assert!(common::bit_equal(&t, &before[&name]), "{name} changed");
+        }
+    }
+
+    // A non-finite backbone weight is refused, naming it and the file; nothing is copied.
+    let spoiled = dir.join("spoiled.safetensors");
+    let mut named: Named = donor.var_store().variables().into_iter().collect();
+    for (name, t) in &mut named {
+        if name == "backbone.layer1.0.conv1.weight" {
+            *t = t.fill(f64::NAN);
+        }
+    }
+    Tensor::write_safetensors(&named, &spoiled).unwrap();
+    let mut fresh = network(43);
+    let kept = snapshot(&fresh);
+    let err = fresh
+        .load_backbone_weights(&spoiled)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("backbone.layer1.0.conv1.weight"), "{err}");
+    assert!(err.contains("spoiled.safetensors"), "{err}");
+    for (name, t) in fresh.var_store().variables() {
+        assert!(common::bit_equal(&t, &kept[&name]), "{name} changed");
+    }
+}
