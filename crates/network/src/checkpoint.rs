@@ -357,20 +357,7 @@ impl FeatureNetwork {
         let mut variables: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
         variables.sort_by(|a, b| a.0.cmp(&b.0));
         for (name, var) in &variables {
-            let src = stored
-                .get(name)
-                .ok_or_else(|| NetworkError::MissingTensor {
-                    tensor: name.clone(),
-                    file: file.to_path_buf(),
-                })?;
-            if src.size() != var.size() {
-                return Err(NetworkError::TensorShapeMismatch {
-                    tensor: name.clone(),
-                    file: file.to_path_buf(),
-                    expected: var.size(),
-                    found: src.size(),
-                });
-            }
+            stored_like(stored, name, var, file)?;
         }
         let mut extra: Vec<&String> = stored
             .keys()
@@ -408,21 +395,7 @@ impl FeatureNetwork {
             .collect();
         variables.sort_by(|a, b| a.0.cmp(&b.0));
         for (name, var) in &variables {
-            let src = stored
-                .get(name)
-                .ok_or_else(|| NetworkError::MissingTensor {
-                    tensor: name.clone(),
-                    file: path.to_path_buf(),
-                })?;
-            if src.size() != var.size() {
-                return Err(NetworkError::TensorShapeMismatch {
-                    tensor: name.clone(),
-                    file: path.to_path_buf(),
-                    expected: var.size(),
-                    found: src.size(),
-                });
-            }
-            check_finite(name, src, path)?;
+            check_finite(name, stored_like(&stored, name, var, path)?, path)?;
         }
         copy_into(&mut variables, &stored, path, |name| name.to_string())
     }
@@ -444,20 +417,7 @@ impl FeatureNetwork {
                 tensor: full.clone(),
                 file: path.to_path_buf(),
             })?;
-            let src = stored
-                .get(&name)
-                .ok_or_else(|| NetworkError::MissingTensor {
-                    tensor: name.clone(),
-                    file: path.to_path_buf(),
-                })?;
-            if src.size() != var.size() {
-                return Err(NetworkError::TensorShapeMismatch {
-                    tensor: name.clone(),
-                    file: path.to_path_buf(),
-                    expected: var.size(),
-                    found: src.size(),
-                });
-            }
+            stored_like(&stored, &name, var, path)?;
             variables.push((full, var.shallow_clone()));
         }
         copy_into(&mut variables, &stored, path, |full| {
@@ -499,6 +459,28 @@ fn check_finite(name: &str, tensor: &Tensor, file: &Path) -> Result<()> {
             tensor.numel()
         ),
     })
+}
+
+/// `stored[key]` when it is there with `var`'s shape; else the error naming `key` and `file`.
+fn stored_like<'a>(
+    stored: &'a HashMap<String, Tensor>,
+    key: &str,
+    var: &Tensor,
+    file: &Path,
+) -> Result<&'a Tensor> {
+    let src = stored.get(key).ok_or_else(|| NetworkError::MissingTensor {
+        tensor: key.to_string(),
+        file: file.to_path_buf(),
+    })?;
+    if src.size() != var.size() {
+        return Err(NetworkError::TensorShapeMismatch {
+            tensor: key.to_string(),
+            file: file.to_path_buf(),
+            expected: var.size(),
+            found: src.size(),
+        });
+    }
+    Ok(src)
 }
 
 /// Copies `stored[source_name(var)]` into every variable (shapes already checked).
