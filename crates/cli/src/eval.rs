@@ -192,11 +192,7 @@ fn open(args: &Args) -> Result<Vec<Sequence>> {
 fn model(args: &Args) -> Result<(FeatureNetwork, Option<TrainConfig>, String)> {
     let (mut net, config, name) = trained_model(args)?;
     if let Some(path) = &args.backbone_from {
-        let file = if path.is_dir() {
-            path.join("network.safetensors")
-        } else {
-            path.clone()
-        };
+        let file = anchorreg_trainer::train::checkpoint::weights_file(path);
         net.load_backbone_weights(&file)
             .with_context(|| format!("--backbone-from {}", file.display()))?;
     }

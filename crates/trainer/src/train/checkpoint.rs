@@ -25,6 +25,16 @@ use crate::adam::Adam;
 use crate::config::TrainConfig;
 use crate::{TrainerError, adam};
 
+/// The weights file a path names: the path itself, or a checkpoint or model directory's
+/// `network.safetensors`.
+pub fn weights_file(path: &Path) -> PathBuf {
+    if path.is_dir() {
+        path.join("network.safetensors")
+    } else {
+        path.to_path_buf()
+    }
+}
+
 /// The bookkeeping of a run beside the network and optimizer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

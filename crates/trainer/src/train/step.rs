@@ -54,17 +54,6 @@ pub fn network_config(config: &TrainConfig) -> NetworkConfig {
     network
 }
 
-/// The weights file a configured path names: the path itself, or a directory's
-/// `network.safetensors`.
-fn weights_file(path: &str) -> std::path::PathBuf {
-    let path = Path::new(path);
-    if path.is_dir() {
-        path.join("network.safetensors")
-    } else {
-        path.to_path_buf()
-    }
-}
-
 /// The prefix of the backbone's variable names (torchvision's, under `backbone.`).
 const BACKBONE_PREFIX: &str = "backbone.";
 
@@ -136,9 +125,9 @@ impl Trainer {
             .as_ref()
             .filter(|_| initial_weights)
         {
-            net.load_weights_any_kernel(weights_file(path))?;
+            net.load_weights_any_kernel(checkpoint::weights_file(Path::new(path)))?;
             if let Some(backbone) = &config.optim.backbone_weights {
-                net.load_backbone_weights(weights_file(backbone))?;
+                net.load_backbone_weights(checkpoint::weights_file(Path::new(backbone)))?;
             }
         }
         if config.optim.freeze_backbone {
@@ -215,7 +204,9 @@ impl Trainer {
         if config.optim.backbone_weights != stored.config.optim.backbone_weights
             && let Some(backbone) = &config.optim.backbone_weights
         {
-            trainer.net.load_backbone_weights(weights_file(backbone))?;
+            trainer
+                .net
+                .load_backbone_weights(checkpoint::weights_file(Path::new(backbone)))?;
         }
         if config.optim.freeze_backbone {
             optimizer.retain(|name| !name.starts_with(BACKBONE_PREFIX));
