@@ -88,6 +88,29 @@ impl Se3 {
     pub fn relative(t_wc_i: &Se3, t_wc_j: &Se3) -> Se3 {
         t_wc_j.inverse() * *t_wc_i
     }
+
+    /// The pose a `fraction` of the way from `self` to `other`, rotation and translation
+    /// interpolated apart (as trajectory tools sample a motion-capture track):
+    /// `R = R_0 Exp(a Log(R_0^T R_1))` (the slerp of the rotations) and
+    /// `t = (1 - a) t_0 + a t_1`. `fraction` 0 gives `self`, 1 gives `other`.
+    ///
+    /// ```
+    /// # use anchorreg_geometry::{Se3, So3};
+    /// # use approx::assert_relative_eq;
+    /// # use nalgebra::Vector3;
+    /// let a = Se3::new(So3::identity(), Vector3::new(0.0, 0.0, 1.0));
+    /// let b = Se3::new(So3::exp(&Vector3::new(0.0, 0.0, 0.4)), Vector3::new(2.0, 0.0, 1.0));
+    /// let mid = a.interpolate(&b, 0.25);
+    /// assert_relative_eq!(mid.rotation.log(), Vector3::new(0.0, 0.0, 0.1), epsilon = 1e-12);
+    /// assert_relative_eq!(mid.translation, Vector3::new(0.5, 0.0, 1.0), epsilon = 1e-12);
+    /// ```
+    pub fn interpolate(&self, other: &Se3, fraction: f64) -> Se3 {
+        let step = (self.rotation.inverse() * other.rotation).log() * fraction;
+        Se3 {
+            rotation: self.rotation * So3::exp(&step),
+            translation: self.translation.lerp(&other.translation, fraction),
+        }
+    }
 }
 
 /// Euclidean gradient of a scalar loss with respect to a pose `(R, t)`: `dL/dR` with `R`

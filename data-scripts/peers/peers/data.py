@@ -8,6 +8,7 @@ UR&R / sliding / pair-list samplers. Pixel centres sit at integer coordinates.
 
 from __future__ import annotations
 
+import bisect
 import re
 import time
 from dataclasses import dataclass
@@ -168,6 +169,37 @@ def _quat_pose(v: list[str]) -> np.ndarray:
     return pose
 
 
+def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
+    """The unit quaternion a fraction `a` along the shorter arc from q0 to q1."""
+    q0, q1 = q0 / np.linalg.norm(q0), q1 / np.linalg.norm(q1)
+    d = float(np.dot(q0, q1))
+    if d < 0.0:
+        q1, d = -q1, -d
+    if d > 1.0 - 1e-12:
+        return q0
+    theta = np.arccos(min(d, 1.0))
+    return (np.sin((1.0 - a) * theta) * q0 + np.sin(a * theta) * q1) / np.sin(theta)
+
+
+def _pose_at(gt: list[tuple[float, list[str]]], t: float, max_diff: float = 0.02):
+    """The ground-truth pose (4x4) at time t, as the project's loader takes it: interpolated
+    between the rows on either side of t (translation linearly, rotation by slerp) when
+    both lie within max_diff, else the nearest row within max_diff, else None. gt sorted."""
+    times = [r[0] for r in gt]
+    k = bisect.bisect_right(times, t)
+    if 0 < k < len(gt) and t - times[k - 1] < max_diff and times[k] - t < max_diff:
+        a = (t - times[k - 1]) / (times[k] - times[k - 1])
+        v0 = np.array(list(map(float, gt[k - 1][1][:7])))
+        v1 = np.array(list(map(float, gt[k][1][:7])))
+        q = _slerp(v0[[6, 3, 4, 5]], v1[[6, 3, 4, 5]], a)
+        p = (1.0 - a) * v0[:3] + a * v1[:3]
+        return _quat_pose([*map(str, p), str(q[1]), str(q[2]), str(q[3]), str(q[0])])
+    near = [c for c in (k - 1, k) if 0 <= c < len(gt) and abs(times[c] - t) < max_diff]
+    if not near:
+        return None
+    return _quat_pose(gt[min(near, key=lambda c: abs(times[c] - t))][1])
+
+
 def open_tum(directory: Path, intrinsics: tuple[float, float, float, float] | None) -> Sequence:
     """TUM layout: rgb.txt, depth.txt, groundtruth.txt; depth value / 5000 = metres.
 
@@ -182,13 +214,13 @@ def open_tum(directory: Path, intrinsics: tuple[float, float, float, float] | No
         key = next((k for k in ("fr1", "fr2", "fr3") if k in name), "ros")
         intrinsics = TUM_PRESETS[key]
     rgb_depth = _associate([t for t, _ in rgb], [t for t, _ in depth])
-    rgb_gt = _associate([t for t, _ in rgb], [t for t, _ in gt])
+    gt.sort(key=lambda r: r[0])
     frames = []
     for i, (t, tok) in enumerate(rgb):
-        if i not in rgb_depth or i not in rgb_gt:
+        if i not in rgb_depth:
             continue
-        pose = _quat_pose(gt[rgb_gt[i]][1])
-        if not np.all(np.isfinite(pose)):
+        pose = _pose_at(gt, t)
+        if pose is None or not np.all(np.isfinite(pose)):
             continue
         color = directory / tok[0]
         frames.append(

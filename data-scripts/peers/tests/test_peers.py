@@ -50,6 +50,20 @@ class Preprocess(unittest.TestCase):
         self.assertEqual(c[0, 0, 0], round((0 + 10 + 40 + 50) / 4))
         self.assertEqual(c[1, 1, 1], round((100 + 110 + 140 + 150) / 4))
 
+    def test_ground_truth_interpolated_as_the_projects_loader(self):
+        # Rows at 1.00 and 1.01 s: x 0 -> 1 m, yaw 0 -> 0.1 rad; a gap to 1.05 s.
+        def row(t, x, yaw):
+            return (t, [str(x), "0", "0", "0", "0", str(np.sin(yaw / 2)), str(np.cos(yaw / 2))])
+
+        gt = [row(1.00, 0.0, 0.0), row(1.01, 1.0, 0.1), row(1.05, 2.0, 0.2)]
+        pose = data._pose_at(gt, 1.003)
+        self.assertAlmostEqual(pose[0, 3], 0.3)
+        self.assertAlmostEqual(np.arctan2(pose[1, 0], pose[0, 0]), 0.03)
+        # Rows 40 ms apart: the nearest within 20 ms; none beyond the window.
+        self.assertAlmostEqual(data._pose_at(gt, 1.045)[0, 3], 2.0)
+        self.assertAlmostEqual(data._pose_at(gt, 1.06)[0, 3], 2.0)
+        self.assertIsNone(data._pose_at(gt, 1.08))
+
     def test_pairs(self):
         self.assertEqual(data.urr_pairs(7, 3), [(0, 3), (3, 6)])
         self.assertEqual(data.sliding_pairs(5, 3), [(0, 3), (1, 4)])

@@ -271,6 +271,36 @@ mod se3_group {
             assert_relative_eq!(prod, nalgebra::Matrix6::identity(), epsilon = 1e-10);
         }
     }
+
+    #[test]
+    fn interpolation_runs_along_the_geodesic_between_two_poses() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..16 {
+            let a = random_pose(&mut rng);
+            // Rotations up to about 2.6 rad apart, so the geodesic is unique.
+            let offset = Vector6::from_fn(|_, _| rng.random_range(-1.5..1.5));
+            let b = a.retract(&offset);
+            rot_close(&a.interpolate(&b, 0.0).rotation, &a.rotation, 1e-12);
+            rot_close(&a.interpolate(&b, 1.0).rotation, &b.rotation, 1e-12);
+            assert_relative_eq!(
+                a.interpolate(&b, 1.0).translation,
+                b.translation,
+                epsilon = 1e-12
+            );
+            // Equal steps in angle: the midpoint is half the angle from both ends.
+            let mid = a.interpolate(&b, 0.5);
+            let whole = (a.rotation.inverse() * b.rotation).angle();
+            let first = (a.rotation.inverse() * mid.rotation).angle();
+            let second = (mid.rotation.inverse() * b.rotation).angle();
+            assert_relative_eq!(first, 0.5 * whole, epsilon = 1e-12);
+            assert_relative_eq!(second, 0.5 * whole, epsilon = 1e-12);
+            assert_relative_eq!(
+                mid.translation,
+                0.5 * (a.translation + b.translation),
+                epsilon = 1e-12
+            );
+        }
+    }
 }
 
 mod se3_vjp {

@@ -22,9 +22,12 @@
 //! ([`FrameEntry::frame_id`]). A malformed row, or one naming an image that does not
 //! exist, is [`RgbdError::Parse`] naming the association file and the line.
 //!
-//! Either way, each associated frame takes the ground-truth row nearest to its colour
-//! timestamp if that is within `max_difference`, and is dropped otherwise; without a
-//! `groundtruth.txt` frames have no pose.
+//! Either way, each associated frame takes its pose from `groundtruth.txt` at its colour
+//! timestamp: interpolated between the two rows around it (translation linearly, rotation
+//! along the geodesic, [`Se3::interpolate`]) when both lie within `max_difference` of it,
+//! else the nearest row within `max_difference`; a frame with neither is dropped. Without
+//! a `groundtruth.txt` frames have no pose. (The motion capture runs at 100 Hz: the
+//! nearest row alone can be 5 ms off, half a degree in a 100 degrees-per-second turn.)
 //!
 //! Intrinsics come from a named preset or a user file. Lens distortion is ignored: the
 //! images are used as published, without undistortion. The fr1 and fr2 colour cameras
@@ -36,6 +39,8 @@
 //! depth because undistorting pre-registered depth is not trivial.
 
 use std::path::{Path, PathBuf};
+
+use anchorreg_geometry::Se3;
 
 use super::text::{Intrinsics, parse_intrinsics_user, parse_tum_list, parse_tum_trajectory};
 use super::{ColorRegistration, FrameEntry, Sequence, dir_name, image_io, read_text};
@@ -324,6 +329,20 @@ fn associate_lists(dir: &Path, options: &TumOptions) -> Result<Vec<Paired>, Rgbd
     .collect())
 }
 
+/// The ground-truth pose at time `t` from rows sorted by time (`times` their
+/// timestamps): interpolated between the rows on either side of `t` when both are within
+/// `max_difference` (strictly), else the nearest row within it.
+fn pose_at(rows: &[(f64, Se3)], times: &[f64], t: f64, max_difference: f64) -> Option<Se3> {
+    let k = times.partition_point(|&s| s <= t);
+    if k > 0 && k < times.len() {
+        let (t0, t1) = (times[k - 1], times[k]);
+        if t - t0 < max_difference && t1 - t < max_difference {
+            return Some(rows[k - 1].1.interpolate(&rows[k].1, (t - t0) / (t1 - t0)));
+        }
+    }
+    nearest(times, t, max_difference).map(|k| rows[k].1)
+}
+
 /// Index of the value in `sorted` nearest to `t`, if within `max_difference` (strictly).
 fn nearest(sorted: &[f64], t: f64, max_difference: f64) -> Option<usize> {
     let k = sorted.partition_point(|&s| s < t);
@@ -379,8 +398,8 @@ pub fn open(dir: &Path, options: &TumOptions) -> Result<Sequence, RgbdError> {
     for pair in pairs {
         let pose = match &ground_truth {
             None => None,
-            Some(rows) => match nearest(&gt_times, pair.timestamp, options.max_difference) {
-                Some(k) => Some(rows[k].1),
+            Some(rows) => match pose_at(rows, &gt_times, pair.timestamp, options.max_difference) {
+                Some(pose) => Some(pose),
                 None => continue,
             },
         };
@@ -444,6 +463,42 @@ mod tests {
         assert_eq!(nearest(&t, 0.5, 0.02), None);
         assert_eq!(nearest(&t, 1.5, 0.02), None);
         assert_eq!(nearest(&[], 1.0, 0.02), None);
+    }
+
+    #[test]
+    fn ground_truth_is_interpolated_between_the_rows_around_a_frame() {
+        use anchorreg_geometry::So3;
+        use approx::assert_relative_eq;
+        use nalgebra::Vector3;
+        let pose = |x: f64, yaw: f64| {
+            Se3::new(
+                So3::exp(&Vector3::new(0.0, 0.0, yaw)),
+                Vector3::new(x, 0.0, 0.0),
+            )
+        };
+        let rows = [
+            (1.00, pose(0.0, 0.0)),
+            (1.01, pose(1.0, 0.1)),
+            (1.05, pose(2.0, 0.2)),
+        ];
+        let times: Vec<f64> = rows.iter().map(|r| r.0).collect();
+        // 3 ms past the first row: 30 % of the way to the second.
+        let p = pose_at(&rows, &times, 1.003, 0.02).unwrap();
+        assert_relative_eq!(p.translation.x, 0.3, epsilon = 1e-9);
+        assert_relative_eq!(p.rotation.angle(), 0.03, epsilon = 1e-9);
+        // On a row: that row.
+        let p = pose_at(&rows, &times, 1.01, 0.02).unwrap();
+        assert_relative_eq!(p.translation.x, 1.0, epsilon = 1e-12);
+        // Rows 40 ms apart (a gap in the track): the nearest within the window instead.
+        let p = pose_at(&rows, &times, 1.045, 0.02).unwrap();
+        assert_relative_eq!(p.translation.x, 2.0, epsilon = 1e-12);
+        // Beyond the track: the last row while within the window, then nothing.
+        assert_relative_eq!(
+            pose_at(&rows, &times, 1.06, 0.02).unwrap().translation.x,
+            2.0
+        );
+        assert!(pose_at(&rows, &times, 1.08, 0.02).is_none());
+        assert!(pose_at(&[], &[], 1.0, 0.02).is_none());
     }
 
     #[test]
