@@ -16,21 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+# One quaternion arc for this script and the peers' loader.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "peers"))
+from peers.data import slerp  # noqa: E402
+
 
 def rows(path: Path) -> list[list[str]]:
     return [l.split() for l in path.read_text().splitlines() if l.strip() and not l.startswith("#")]
-
-
-def slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
-    # The published quaternions are rounded to 4 digits: normalize before the arc.
-    q0, q1 = q0 / np.linalg.norm(q0), q1 / np.linalg.norm(q1)
-    d = float(np.dot(q0, q1))
-    if d < 0.0:
-        q1, d = -q1, -d
-    if d > 1.0 - 1e-12:
-        return q0
-    theta = np.arccos(min(d, 1.0))
-    return (np.sin((1 - a) * theta) * q0 + np.sin(a * theta) * q1) / np.sin(theta)
 
 
 def pose_at(gt: np.ndarray, t: float) -> np.ndarray:

@@ -169,7 +169,7 @@ def _quat_pose(v: list[str]) -> np.ndarray:
     return pose
 
 
-def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
+def slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
     """The unit quaternion a fraction `a` along the shorter arc from q0 to q1."""
     q0, q1 = q0 / np.linalg.norm(q0), q1 / np.linalg.norm(q1)
     d = float(np.dot(q0, q1))
@@ -191,7 +191,7 @@ def _pose_at(gt: list[tuple[float, list[str]]], t: float, max_diff: float = 0.02
         a = (t - times[k - 1]) / (times[k] - times[k - 1])
         v0 = np.array(list(map(float, gt[k - 1][1][:7])))
         v1 = np.array(list(map(float, gt[k][1][:7])))
-        q = _slerp(v0[[6, 3, 4, 5]], v1[[6, 3, 4, 5]], a)
+        q = slerp(v0[[6, 3, 4, 5]], v1[[6, 3, 4, 5]], a)
         p = (1.0 - a) * v0[:3] + a * v1[:3]
         return _quat_pose([*map(str, p), str(q[1]), str(q[2]), str(q[3]), str(q[0])])
     near = [c for c in (k - 1, k) if 0 <= c < len(gt) and abs(times[c] - t) < max_diff]
