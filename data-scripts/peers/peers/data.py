@@ -155,7 +155,8 @@ def _associate(a: list[float], b: list[float], max_diff: float = 0.02) -> dict[i
     return out
 
 
-def _quat_pose(v: list[str]) -> np.ndarray:
+def _quat_pose(v) -> np.ndarray:
+    """`tx ty tz qx qy qz qw` (numbers or their text) as a 4x4 pose."""
     tx, ty, tz, qx, qy, qz, qw = map(float, v[:7])
     q = np.array([qw, qx, qy, qz])
     w, x, y, z = q / np.linalg.norm(q)
@@ -170,7 +171,8 @@ def _quat_pose(v: list[str]) -> np.ndarray:
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
-    """The unit quaternion a fraction `a` along the shorter arc from q0 to q1."""
+    """The unit quaternion a fraction `a` along the shorter arc from q0 to q1 (any
+    component order, the same for both)."""
     q0, q1 = q0 / np.linalg.norm(q0), q1 / np.linalg.norm(q1)
     d = float(np.dot(q0, q1))
     if d < 0.0:
@@ -181,23 +183,20 @@ def slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
     return (np.sin((1.0 - a) * theta) * q0 + np.sin(a * theta) * q1) / np.sin(theta)
 
 
-def _pose_at(gt: list[tuple[float, list[str]]], t: float, max_diff: float = 0.02):
+def _pose_at(times: list[float], rows: np.ndarray, t: float, max_diff: float = 0.02):
     """The ground-truth pose (4x4) at time t, as the project's loader takes it: interpolated
     between the rows on either side of t (translation linearly, rotation by slerp) when
-    both lie within max_diff, else the nearest row within max_diff, else None. gt sorted."""
-    times = [r[0] for r in gt]
+    both lie within max_diff, else the nearest row within max_diff, else None. `rows` are
+    `tx ty tz qx qy qz qw` sorted by `times`."""
     k = bisect.bisect_right(times, t)
-    if 0 < k < len(gt) and t - times[k - 1] < max_diff and times[k] - t < max_diff:
+    if 0 < k < len(times) and t - times[k - 1] < max_diff and times[k] - t < max_diff:
         a = (t - times[k - 1]) / (times[k] - times[k - 1])
-        v0 = np.array(list(map(float, gt[k - 1][1][:7])))
-        v1 = np.array(list(map(float, gt[k][1][:7])))
-        q = slerp(v0[[6, 3, 4, 5]], v1[[6, 3, 4, 5]], a)
-        p = (1.0 - a) * v0[:3] + a * v1[:3]
-        return _quat_pose([*map(str, p), str(q[1]), str(q[2]), str(q[3]), str(q[0])])
-    near = [c for c in (k - 1, k) if 0 <= c < len(gt) and abs(times[c] - t) < max_diff]
+        v0, v1 = rows[k - 1], rows[k]
+        return _quat_pose([*((1.0 - a) * v0[:3] + a * v1[:3]), *slerp(v0[3:], v1[3:], a)])
+    near = [c for c in (k - 1, k) if 0 <= c < len(times) and abs(times[c] - t) < max_diff]
     if not near:
         return None
-    return _quat_pose(gt[min(near, key=lambda c: abs(times[c] - t))][1])
+    return _quat_pose(rows[min(near, key=lambda c: abs(times[c] - t))])
 
 
 def open_tum(directory: Path, intrinsics: tuple[float, float, float, float] | None) -> Sequence:
@@ -215,11 +214,13 @@ def open_tum(directory: Path, intrinsics: tuple[float, float, float, float] | No
         intrinsics = TUM_PRESETS[key]
     rgb_depth = _associate([t for t, _ in rgb], [t for t, _ in depth])
     gt.sort(key=lambda r: r[0])
+    gt_times = [t for t, _ in gt]
+    gt_rows = np.array([list(map(float, v[:7])) for _, v in gt]).reshape(-1, 7)
     frames = []
     for i, (t, tok) in enumerate(rgb):
         if i not in rgb_depth:
             continue
-        pose = _pose_at(gt, t)
+        pose = _pose_at(gt_times, gt_rows, t)
         if pose is None or not np.all(np.isfinite(pose)):
             continue
         color = directory / tok[0]

@@ -56,13 +56,15 @@ class Preprocess(unittest.TestCase):
             return (t, [str(x), "0", "0", "0", "0", str(np.sin(yaw / 2)), str(np.cos(yaw / 2))])
 
         gt = [row(1.00, 0.0, 0.0), row(1.01, 1.0, 0.1), row(1.05, 2.0, 0.2)]
-        pose = data._pose_at(gt, 1.003)
+        times = [t for t, _ in gt]
+        rows = np.array([list(map(float, v)) for _, v in gt])
+        pose = data._pose_at(times, rows, 1.003)
         self.assertAlmostEqual(pose[0, 3], 0.3)
         self.assertAlmostEqual(np.arctan2(pose[1, 0], pose[0, 0]), 0.03)
         # Rows 40 ms apart: the nearest within 20 ms; none beyond the window.
-        self.assertAlmostEqual(data._pose_at(gt, 1.045)[0, 3], 2.0)
-        self.assertAlmostEqual(data._pose_at(gt, 1.06)[0, 3], 2.0)
-        self.assertIsNone(data._pose_at(gt, 1.08))
+        self.assertAlmostEqual(data._pose_at(times, rows, 1.045)[0, 3], 2.0)
+        self.assertAlmostEqual(data._pose_at(times, rows, 1.06)[0, 3], 2.0)
+        self.assertIsNone(data._pose_at(times, rows, 1.08))
 
     def test_pairs(self):
         self.assertEqual(data.urr_pairs(7, 3), [(0, 3), (3, 6)])

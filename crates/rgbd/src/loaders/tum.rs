@@ -398,10 +398,13 @@ pub fn open(dir: &Path, options: &TumOptions) -> Result<Sequence, RgbdError> {
     for pair in pairs {
         let pose = match &ground_truth {
             None => None,
-            Some(rows) => match pose_at(rows, &gt_times, pair.timestamp, options.max_difference) {
-                Some(pose) => Some(pose),
-                None => continue,
-            },
+            Some(rows) => {
+                let Some(pose) = pose_at(rows, &gt_times, pair.timestamp, options.max_difference)
+                else {
+                    continue;
+                };
+                Some(pose)
+            }
         };
         let color_path = dir.join(&pair.color);
         let name = color_path
