@@ -118,9 +118,19 @@ pub struct Args {
     #[arg(long, default_value = "out/eval")]
     out: PathBuf,
     /// Beyond the paper: refine every pose on both depth maps (point-to-plane ICP, coarse
-    /// to fine), kept where it raises the clouds' overlap; the row name gets `+ refine`.
+    /// to fine) and the model's correspondences, kept where it raises the clouds'
+    /// overlap; the row name gets `+ refine`.
     #[arg(long)]
     refine: bool,
+    /// The correspondences' reprojection term against the depth term's in `--refine`;
+    /// `0` refines on depth alone (a peer's seed always does).
+    #[arg(long, default_value_t = anchorreg::refine::DenseRefinement::default().match_weight,
+          value_parser = crate::register::parse_match_weight)]
+    refine_match_weight: f64,
+    /// The correspondences' error in `--refine`: `reprojection` (through the source
+    /// depth) or `epipolar` (colour alone).
+    #[arg(long, default_value = "reprojection", value_parser = crate::register::parse_match_term)]
+    refine_match_term: anchorreg_geometry::icp::MatchTerm,
     /// Where the evaluated poses come from: `network` (the model), `identity`, or a
     /// peer's `pairs.json` (its `--peer-method` records), to score or `--refine` them.
     #[arg(long, default_value = "network", value_name = "network|identity|FILE")]
@@ -337,6 +347,8 @@ pub fn run(args: Args) -> Result<()> {
             seed: &source_method,
             settings: anchorreg::refine::DenseRefinement {
                 max_depth,
+                match_weight: args.refine_match_weight,
+                match_term: args.refine_match_term,
                 ..Default::default()
             },
         },

@@ -155,10 +155,19 @@ pub struct RegisterArgs {
     #[arg(long, default_value_t = RegistrarConfig::default().max_depth)]
     max_depth: f32,
     /// Beyond the paper: refine the pose on both depth maps (point-to-plane ICP, coarse to
-    /// fine), kept only where it raises the clouds' overlap; the report's `refinement`
-    /// says whether it was applied.
+    /// fine) and the correspondences' reprojection error, kept only where it raises the
+    /// clouds' overlap; the report's `refinement` says whether it was applied.
     #[arg(long)]
     refine: bool,
+    /// The correspondences' term against the depth term's in `--refine`; `0` refines on
+    /// depth alone.
+    #[arg(long, default_value_t = anchorreg::refine::DenseRefinement::default().match_weight,
+          value_parser = parse_match_weight)]
+    refine_match_weight: f64,
+    /// The correspondences' error in `--refine`: `reprojection` (through the source
+    /// depth) or `epipolar` (colour alone).
+    #[arg(long, default_value = "reprojection", value_parser = parse_match_term)]
+    refine_match_term: anchorreg_geometry::icp::MatchTerm,
 
     /// Write the JSON here (atomically) instead of printing it.
     #[arg(long, value_name = "FILE", help_heading = "Outputs")]
@@ -303,6 +312,28 @@ fn frame_json(frame: &RgbdFrame, index: Option<usize>) -> FrameJson {
     }
 }
 
+/// `--refine-match-weight`: a finite weight, not negative.
+pub(crate) fn parse_match_weight(s: &str) -> Result<f64, String> {
+    let w: f64 = s
+        .trim()
+        .parse()
+        .map_err(|e| format!("bad weight {s:?}: {e}"))?;
+    match w.is_finite() && w >= 0.0 {
+        true => Ok(w),
+        false => Err(format!("weight {w} must be finite and not negative")),
+    }
+}
+
+/// `--refine-match-term`: `reprojection` or `epipolar`.
+pub(crate) fn parse_match_term(s: &str) -> Result<anchorreg_geometry::icp::MatchTerm, String> {
+    use anchorreg_geometry::icp::MatchTerm;
+    match s.trim() {
+        "epipolar" => Ok(MatchTerm::Epipolar),
+        "reprojection" => Ok(MatchTerm::Reprojection),
+        other => Err(format!("{other:?} is not reprojection or epipolar")),
+    }
+}
+
 /// The registrar, the model's name for the report, and the seconds loading took.
 fn load_model(args: &RegisterArgs) -> Result<(Registrar, String, f64)> {
     let device = crate::device::resolve(args.device)?;
@@ -312,6 +343,8 @@ fn load_model(args: &RegisterArgs) -> Result<(Registrar, String, f64)> {
         max_depth: args.max_depth,
         refine: args.refine.then(|| anchorreg::refine::DenseRefinement {
             max_depth: args.max_depth,
+            match_weight: args.refine_match_weight,
+            match_term: args.refine_match_term,
             ..Default::default()
         }),
         ..RegistrarConfig::default()

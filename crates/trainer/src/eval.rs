@@ -201,8 +201,20 @@ fn estimate(
             let mut seeded = estimate(seed, source, target, pair)?;
             seeded.refined = Some(false);
             if seeded.failed.is_none() {
-                let (pose, report) =
-                    anchorreg::refine::refine_pose(source, target, &seeded.pose, settings);
+                // The seed's learned correspondences join the depth terms (a peer's
+                // poses come without matches: depth alone).
+                let matches = seeded
+                    .registration
+                    .as_ref()
+                    .map(|r| anchorreg::refine::pixel_matches(&r.correspondences))
+                    .unwrap_or_default();
+                let (pose, report) = anchorreg::refine::refine_pose(
+                    source,
+                    target,
+                    &seeded.pose,
+                    &matches,
+                    settings,
+                );
                 seeded.pose = pose;
                 seeded.refined = Some(report.applied);
             }

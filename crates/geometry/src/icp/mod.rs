@@ -17,6 +17,9 @@
 //! `Exp(xi) T` (`xi = [v; omega]`): `r_k(xi) ~ r_k + n_k . v + (x_k x n_k) . omega` with
 //! `x_k = T p_k`, solves `(J^T W J) xi = -J^T W r` and sets `T <- Exp(xi) T`.
 //!
+//! [`refine_jointly`] adds the reprojection error of given pixel matches to the same
+//! steps, each term scaled by its noise (equations in its docs).
+//!
 //! [`overlap`] is the acceptance test's measure: the fraction of sampled source points
 //! whose associated target point lies within a distance.
 //!
@@ -37,8 +40,10 @@
 //! ```
 
 mod cloud;
+mod joint;
 
 pub use cloud::OrganizedCloud;
+pub use joint::{JointOptions, JointResult, MatchTerm, PixelMatch, refine_jointly};
 
 use nalgebra::{Matrix6, Point3, Vector6};
 use serde::{Deserialize, Serialize};
@@ -135,54 +140,13 @@ pub fn refine_clouds(
     initial: &Se3,
     options: &IcpOptions,
 ) -> Result<IcpResult, GeometryError> {
-    check_options(options)?;
-    if !initial.to_matrix4().iter().all(|v| v.is_finite()) {
-        return Err(GeometryError::NonFinite {
-            what: "initial pose",
-        });
-    }
-    let cos_limit = options.max_normal_angle_deg.to_radians().cos();
-    let mut pose = *initial;
-    let mut last = (0, f64::NAN);
-    let mut steps = 0;
-    for level in &options.levels {
-        let samples: Vec<(Point3<f64>, nalgebra::Vector3<f64>)> = source
-            .sample(level.stride)
-            .into_iter()
-            .filter_map(|([u, v], p)| Some((p, source.normal(u, v, level.stride)?)))
-            .collect();
-        for _ in 0..level.iterations {
-            let system = normal_equations(&samples, target, &pose, level, cos_limit);
-            steps += 1;
-            if system.pairs < options.min_pairs {
-                return Err(GeometryError::TooFewPoints {
-                    what: "ICP pairs",
-                    found: system.pairs,
-                    needed: options.min_pairs,
-                });
-            }
-            last = (
-                system.pairs,
-                (system.squared / system.weight.max(1e-300)).sqrt(),
-            );
-            // A tiny damping keeps a plane-only view (rank-deficient) solvable; the
-            // unconstrained directions then do not move.
-            let damped = system.hessian + Matrix6::identity() * (1e-9 * system.hessian.trace());
-            let Some(xi) = damped.cholesky().map(|c| c.solve(&(-system.gradient))) else {
-                break;
-            };
-            pose = Se3::exp(&xi) * pose;
-            if xi.norm() < 1e-7 {
-                break;
-            }
-        }
-    }
-    Ok(IcpResult {
-        pose,
-        pairs: last.0,
-        rmse_m: last.1,
-        steps,
-    })
+    let options = JointOptions {
+        icp: options.clone(),
+        match_weight: 0.0,
+        match_term: MatchTerm::default(),
+        min_matches: 0,
+    };
+    refine_jointly(source, target, &[], initial, &options).map(|joint| joint.icp)
 }
 
 /// The fraction of the source's valid pixels (every `stride`-th) whose projective partner
@@ -241,20 +205,29 @@ struct NormalEquations {
     pairs: usize,
 }
 
+impl NormalEquations {
+    fn zero() -> Self {
+        Self {
+            hessian: Matrix6::zeros(),
+            gradient: Vector6::zeros(),
+            squared: 0.0,
+            weight: 0.0,
+            pairs: 0,
+        }
+    }
+}
+
+/// The depth term's system at `pose`; the pairs' absolute residuals go to `residuals`
+/// when given (the joint refinement's noise scale).
 fn normal_equations(
     samples: &[(Point3<f64>, nalgebra::Vector3<f64>)],
     target: &OrganizedCloud,
     pose: &Se3,
     level: &IcpLevel,
     cos_limit: f64,
+    mut residuals: Option<&mut Vec<f64>>,
 ) -> NormalEquations {
-    let mut out = NormalEquations {
-        hessian: Matrix6::zeros(),
-        gradient: Vector6::zeros(),
-        squared: 0.0,
-        weight: 0.0,
-        pairs: 0,
-    };
+    let mut out = NormalEquations::zero();
     let c = level.max_distance_m;
     for (p, n_source) in samples {
         let x = pose.transform_point(p);
@@ -268,6 +241,9 @@ fn normal_equations(
             continue;
         }
         let r = n.dot(&(x - q));
+        if let Some(sink) = residuals.as_deref_mut() {
+            sink.push(r.abs());
+        }
         let w = (1.0 - (r / c).powi(2)).powi(2);
         let j = Vector6::new(
             n.x,

@@ -60,7 +60,7 @@ use tch::Tensor;
 use crate::RegisterError;
 use crate::pipeline::clip::PreparedClip;
 use crate::pipeline::inner::PoseUpdateForm;
-use crate::refine::{DenseRefinement, RefinementReport, refine_pose};
+use crate::refine::{DenseRefinement, RefinementReport, pixel_matches, refine_pose};
 use coarse::{CoarseScratch, coarse_matches};
 use pose::PoseEstimate;
 
@@ -559,7 +559,8 @@ impl Registrar {
         }
         let refinement = match (&cfg.refine, status.is_failed()) {
             (Some(settings), false) => {
-                let (refined, report) = refine_pose(source, target, &pose, settings);
+                let matches = pixel_matches(&kept);
+                let (refined, report) = refine_pose(source, target, &pose, &matches, settings);
                 pose = refined;
                 times.refine = report.seconds;
                 Some(report)
