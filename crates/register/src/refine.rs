@@ -17,10 +17,10 @@ use anchorreg_geometry::icp::{
     refine_jointly,
 };
 use anchorreg_rgbd::RgbdFrame;
-
-use crate::registrar::Correspondence;
 use anchorreg_rgbd::preprocess::limit_depth;
 use serde::{Deserialize, Serialize};
+
+use crate::registrar::Correspondence;
 
 /// The refinement's settings, in pixels of a 640-pixel-wide image (scaled to the frame's
 /// width): three levels, each half the stride and half the distance gate of the previous.
@@ -39,8 +39,8 @@ pub struct DenseRefinement {
     pub overlap_distance_m: f64,
     /// Depth beyond this (metres) is left out.
     pub max_depth: f32,
-    /// The matches' reprojection term against the depth term's (each averaged over its
-    /// pairs and scaled by its noise); `0` is ICP alone, as is a seed without matches.
+    /// The matches' term against the depth term's (each averaged over its pairs and
+    /// scaled by its noise); `0` is ICP alone, as is a seed without matches.
     #[serde(default = "default_match_weight")]
     pub match_weight: f64,
     /// The matches' error: reprojection (through the source depth) or epipolar (colour
@@ -107,7 +107,7 @@ pub struct RefinementReport {
     pub overlap_after: f64,
     /// ICP's last point-to-plane RMS residual (metres), when it ran.
     pub rmse_m: Option<f64>,
-    /// Matches whose reprojection error entered the last step (0: depth alone).
+    /// Matches whose error entered the last step (0: depth alone).
     #[serde(default)]
     pub matches: usize,
     /// Why the seed was kept, when it was.
