@@ -38,7 +38,7 @@ use nalgebra::{Matrix2x6, Matrix3, Matrix6, Point2, Point3, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use super::{IcpOptions, IcpResult, OrganizedCloud, check_options};
-use crate::sampson::fundamental_matrix;
+use crate::sampson::{fundamental_matrix, sampson_distance};
 use crate::{GeometryError, PinholeCamera, Se3};
 
 /// Tukey's biweight constant for 95 % efficiency under Gaussian noise.
@@ -144,6 +144,12 @@ pub fn refine_jointly(
     let mut steps = 0;
     let mut used = (0, f64::NAN);
     let mut residuals = Vec::new();
+    let term = MatchErrors {
+        term: options.match_term,
+        matches: &usable,
+        source: &source.camera,
+        target: &target.camera,
+    };
     for level in &icp.levels {
         let samples: Vec<(Point3<f64>, Vector3<f64>)> = source
             .sample(level.stride)
@@ -174,17 +180,11 @@ pub fn refine_jointly(
                 depth.pairs,
                 (depth.squared / depth.weight.max(1e-300)).sqrt(),
             );
-            let term = MatchErrors {
-                term: options.match_term,
-                matches: &usable,
-                source: &source.camera,
-                target: &target.camera,
-            };
             if first {
                 let depth_scale = (MAD_TO_SIGMA * median(&mut residuals)).max(MIN_DEPTH_SCALE_M);
                 residuals.clear();
                 residuals.extend(term.errors(&pose).into_iter().flatten());
-                let pixel_scale = (term.scale_of(&mut residuals)).max(MIN_PIXEL_SCALE);
+                let pixel_scale = term.scale_of(&mut residuals).max(MIN_PIXEL_SCALE);
                 scales = Some((depth_scale, pixel_scale));
             }
             let (hessian, gradient) = match scales {
@@ -387,15 +387,6 @@ fn add_match(
     out.squared += w * length * length;
     out.weight += w;
     out.pairs += 1;
-}
-
-/// The signed Sampson distance `u^T F v / sqrt((F v)_1^2 + (F v)_2^2 + (F^T u)_1^2 +
-/// (F^T u)_2^2)` in pixels; `None` at an epipole (vanishing denominator).
-fn sampson_distance(f: &Matrix3<f64>, v: &Point2<f64>, u: &Point2<f64>) -> Option<f64> {
-    let (v, u) = (v.to_homogeneous(), u.to_homogeneous());
-    let (a, b) = (f * v, f.transpose() * u);
-    let d = a.x * a.x + a.y * a.y + b.x * b.x + b.y * b.y;
-    (d > 1e-300).then(|| u.dot(&a) / d.sqrt())
 }
 
 #[cfg(test)]

@@ -118,6 +118,16 @@ pub fn sampson_error(f: &Matrix3<f64>, u_r: &Point2<f64>, u_s: &Point2<f64>) -> 
     if d > DENOMINATOR_EPS { n * n / d } else { 0.0 }
 }
 
+/// The signed Sampson distance `u_s^T F u_r / sqrt((F u_r)_1^2 + (F u_r)_2^2 +
+/// (F^T u_s)_1^2 + (F^T u_s)_2^2)` in pixels (the square root of [`sampson_error`] with
+/// its sign, for Gauss-Newton); `None` at an epipole (vanishing denominator).
+pub fn sampson_distance(f: &Matrix3<f64>, u_r: &Point2<f64>, u_s: &Point2<f64>) -> Option<f64> {
+    let (ur, us) = (u_r.to_homogeneous(), u_s.to_homogeneous());
+    let (a, b) = (f * ur, f.transpose() * us);
+    let d = a.x * a.x + a.y * a.y + b.x * b.x + b.y * b.y;
+    (d > DENOMINATOR_EPS).then(|| us.dot(&a) / d.sqrt())
+}
+
 /// The squared reprojection error `|pi(K_j, T_ij x_r) - u_s|^2` with the depth clamped to
 /// `min_depth`.
 pub fn reprojection_error(

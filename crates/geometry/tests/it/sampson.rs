@@ -5,7 +5,8 @@
 use anchorreg_geometry::numdiff::gradient;
 use anchorreg_geometry::sampson::{
     CostKind, SampsonOptions, fundamental_matrix, geometric_cost, geometric_cost_matrix,
-    geometric_cost_matrix_vjp, geometric_cost_vjp, reprojection_error, sampson_error,
+    geometric_cost_matrix_vjp, geometric_cost_vjp, reprojection_error, sampson_distance,
+    sampson_error,
 };
 use anchorreg_geometry::so3::So3;
 use anchorreg_geometry::{GeometryError, PinholeCamera, Se3, Twist};
@@ -117,6 +118,11 @@ fn sampson_approximates_the_squared_distance_to_the_epipolar_line() {
             e <= delta * delta * (1.0 + 1e-9) && e > 0.1 * delta * delta,
             "{e}"
         );
+        // The signed distance is its root, with the side of the line as its sign.
+        let signed = sampson_distance(&f0, &s.u_r[k], &us).unwrap();
+        assert_relative_eq!(signed * signed, e, max_relative = 1e-10);
+        let mirrored = Point2::new(s.u_s[k].x - delta * nrm.x, s.u_s[k].y - delta * nrm.y);
+        assert!(signed * sampson_distance(&f0, &s.u_r[k], &mirrored).unwrap() < 0.0);
     }
 }
 
