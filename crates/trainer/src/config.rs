@@ -311,6 +311,11 @@ pub struct OptimConfig {
     /// network on little real video (docs/method.md, "Training on real video").
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub freeze_backbone: bool,
+    /// Keep the backbone's batch-norm statistics (running mean and variance) as they start
+    /// while its weights train: the usual way to fine-tune a convolutional stem on one clip
+    /// a step, whose few images make noisy statistics. Implied by `freeze_backbone`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub freeze_batch_norm: bool,
     /// Backbone weights (`network.safetensors` of a checkpoint or model directory, or the
     /// directory) loaded over the initial ones when a fresh run starts, or over the
     /// checkpoint's when a resume amends the backbone (`train --amend-backbone`). Absent:
@@ -440,6 +445,7 @@ impl TrainConfig {
                 seed: 0,
                 initial_weights: None,
                 freeze_backbone: false,
+                freeze_batch_norm: false,
                 backbone_weights: None,
                 learning_rate_decay: None,
             },

@@ -59,11 +59,15 @@ pub struct Amendment {
     pub backbone: Option<BackboneChange>,
 }
 
-/// A change of `optim.freeze_backbone` or `optim.backbone_weights` at a resume.
+/// A change of `optim.freeze_backbone`, `optim.freeze_batch_norm` or
+/// `optim.backbone_weights` at a resume.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BackboneChange {
-    /// Whether the backbone is frozen from the resume on.
+    /// Whether the backbone is frozen from the resume on (its statistics with it).
     pub frozen: bool,
+    /// Whether only its batch-norm statistics are frozen (`optim.freeze_batch_norm`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub statistics_frozen: bool,
     /// The weights the backbone was replaced by at the resume (absent: the checkpoint's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weights: Option<String>,
@@ -181,8 +185,9 @@ pub fn run_with_progress(
             let decay_after = config.optim.learning_rate_decay;
             let sources_changed = stored.data.sources != config.data.sources;
             let weights_changed = stored.optim.backbone_weights != config.optim.backbone_weights;
-            let backbone_changed =
-                weights_changed || stored.optim.freeze_backbone != config.optim.freeze_backbone;
+            let backbone_changed = weights_changed
+                || stored.optim.freeze_backbone != config.optim.freeze_backbone
+                || stored.optim.freeze_batch_norm != config.optim.freeze_batch_norm;
             if stored.pipeline != config.pipeline
                 || decay_before != decay_after
                 || sources_changed
@@ -203,6 +208,7 @@ pub fn run_with_progress(
                     }),
                     backbone: backbone_changed.then(|| BackboneChange {
                         frozen: config.optim.freeze_backbone,
+                        statistics_frozen: config.optim.freeze_batch_norm,
                         weights: config
                             .optim
                             .backbone_weights

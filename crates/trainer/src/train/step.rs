@@ -50,7 +50,8 @@ pub fn network_config(config: &TrainConfig) -> NetworkConfig {
     };
     network.attention.mode = config.pipeline.attention.mode();
     // A frozen backbone keeps its batch-norm statistics too, not only its weights.
-    network.backbone.freeze_batch_norm |= config.optim.freeze_backbone;
+    network.backbone.freeze_batch_norm |=
+        config.optim.freeze_backbone || config.optim.freeze_batch_norm;
     network
 }
 
@@ -97,9 +98,11 @@ pub struct Amendable {
     /// `data.sources`: the training mixture (sources, their frame ranges, gaps and
     /// weights). The validation source stays, so the validation curve stays one series.
     pub sources: bool,
-    /// `optim.freeze_backbone` and `optim.backbone_weights`: the backbone is frozen (or
-    /// trains again) from the resume on, and a newly named `backbone_weights` replaces the
-    /// checkpoint's backbone; a frozen backbone's Adam moments are dropped.
+    /// `optim.freeze_backbone`, `optim.freeze_batch_norm` and `optim.backbone_weights`: the
+    /// backbone (or its batch-norm statistics alone) is frozen, or trains again, from the
+    /// resume on, and a newly named `backbone_weights` replaces the checkpoint's backbone;
+    /// a frozen backbone's Adam moments are dropped (they start from zero when it trains
+    /// again).
     pub backbone: bool,
 }
 
@@ -181,6 +184,7 @@ impl Trainer {
         }
         if amendable.backbone {
             expected.optim.freeze_backbone = config.optim.freeze_backbone;
+            expected.optim.freeze_batch_norm = config.optim.freeze_batch_norm;
             expected.optim.backbone_weights = config.optim.backbone_weights.clone();
         }
         if &expected != config {
@@ -199,6 +203,7 @@ impl Trainer {
         // configuration now says so.
         let mut build = stored.config.clone();
         build.optim.freeze_backbone = config.optim.freeze_backbone;
+        build.optim.freeze_batch_norm = config.optim.freeze_batch_norm;
         let mut trainer = Self::fresh(&build, device, false)?;
         let (mut optimizer, state) = checkpoint::load(dir, &mut trainer.net, config)?;
         if config.optim.backbone_weights != stored.config.optim.backbone_weights

@@ -151,8 +151,10 @@ mod steps {
         let mut config = tiny_config();
         config.optim.learning_rate = 1e-3;
         let clip = fixed_clip(&config);
-        for freeze in [true, false] {
+        // (weights frozen, statistics alone frozen)
+        for (freeze, statistics) in [(true, false), (false, false), (false, true)] {
             config.optim.freeze_backbone = freeze;
+            config.optim.freeze_batch_norm = statistics;
             let mut trainer = Trainer::new(&config, Device::Cpu).unwrap();
             let backbone = backbone_of(&trainer);
             assert!(backbone.iter().any(|(n, _)| n.ends_with("running_mean")));
@@ -174,13 +176,17 @@ mod steps {
                 .filter(|((_, before), (_, after))| !before.equal(after))
                 .map(|((name, _), _)| name.as_str())
                 .collect();
+            let statistics_changed = changed
+                .iter()
+                .any(|n| n.ends_with("running_mean") || n.ends_with("running_var"));
             if freeze {
                 assert!(changed.is_empty(), "frozen but changed: {changed:?}");
                 // The heads, attention and scalars still train.
                 assert!(!same(&rest, &snapshot(&trainer)));
             } else {
                 assert!(changed.iter().any(|n| n.ends_with("conv1.weight")));
-                assert!(changed.iter().any(|n| n.ends_with("running_mean")));
+                assert!(changed.iter().any(|n| n.ends_with("bn1.weight")));
+                assert_eq!(statistics_changed, !statistics, "changed: {changed:?}");
             }
         }
     }
@@ -431,7 +437,7 @@ mod resume {
             &dir,
             &TrainRunOptions {
                 steps: Some(3),
-                ..resume
+                ..resume.clone()
             },
         )
         .unwrap();
@@ -441,6 +447,41 @@ mod resume {
             &tensors_of(&latest.join("network.safetensors"), "backbone."),
             &tensors_of(&donor_weights, "backbone.")
         ));
+        // The backbone may train again with its statistics kept: its weights move, its
+        // running statistics do not, and Adam keeps moments for it again.
+        let mut thawed = amended.clone();
+        thawed.optim.freeze_backbone = false;
+        thawed.optim.freeze_batch_norm = true;
+        run(
+            &thawed,
+            &dir,
+            &TrainRunOptions {
+                steps: Some(4),
+                amend: backbone_only,
+                ..resume
+            },
+        )
+        .unwrap();
+        let records = amendments(&dir);
+        assert_eq!(records.len(), 2);
+        let change = records[1].backbone.clone().unwrap();
+        assert!(!change.frozen && change.statistics_frozen && change.weights.is_none());
+        let latest = checkpoint::latest(&dir).unwrap().unwrap();
+        let after = tensors_of(&latest.join("network.safetensors"), "backbone.");
+        let before = tensors_of(&donor_weights, "backbone.");
+        let moved = |name: &str| {
+            let pick = |set: &[(String, Tensor)]| {
+                set.iter()
+                    .find(|(n, _)| n.as_str() == name)
+                    .map(|(_, t)| t.shallow_clone())
+                    .unwrap()
+            };
+            !pick(&after).equal(&pick(&before))
+        };
+        assert!(moved("backbone.conv1.weight"));
+        assert!(!moved("backbone.bn1.running_mean") && !moved("backbone.bn1.running_var"));
+        let adam = latest.join("adam.safetensors");
+        assert!(!tensors_of(&adam, "m.backbone.").is_empty());
         std::fs::remove_dir_all(&dir).unwrap();
         std::fs::remove_dir_all(&donor_dir).unwrap();
     }
