@@ -633,10 +633,12 @@ fn profile(args: &SpeedArgs) -> Result<()> {
             let _ = net.fine_descriptors(&fine)?;
             Ok(())
         })?;
-        time("register", &mut || {
-            registrar.register(&pair.source, &pair.target)?;
-            Ok(())
-        })?;
+        Ok(())
+    })?;
+    // The whole path locks the network itself: the guard held above must be released.
+    drop(net);
+    time("register", &mut || {
+        registrar.register(&pair.source, &pair.target)?;
         Ok(())
     })
 }

@@ -28,19 +28,10 @@ use tch::{Kind, Tensor};
 use crate::attention::{SOFTMAX_QUERY_CHUNK, chunked_softmax_attention};
 use crate::config::FEATURE_CHANNELS;
 use crate::embedding::AnchorGeometry;
+use crate::key_sums::{FrameKeys, key_sums, source_taps};
 use crate::model::FeatureNetwork;
 use crate::tensor_util::ensure_shape;
 use crate::{NetworkError, Result};
-
-/// Source pixel of a 2x bilinear upsampling (`align_corners = false`) along one axis:
-/// `(low, high, weight of high)` for output index `dst` of an input of length `len`.
-fn source_taps(dst: i64, len: i64) -> (i64, i64, f32) {
-    // libtorch: src = (dst + 0.5) / 2 - 0.5, clamped at 0; exact in binary for scale 2.
-    let src = ((dst as f32 + 0.5) * 0.5 - 0.5).max(0.0);
-    let low = (src.floor() as i64).min(len - 1);
-    let high = (low + 1).min(len - 1);
-    (low, high, src - low as f32)
-}
 
 /// Rows `[P, C]` of the upsampled map `B f` at flat pixels `pixels` of the `2h x 2w` grid,
 /// from `f` given as `[h * w, C]` rows: four taps per pixel.
@@ -58,9 +49,13 @@ fn upsampled_rows(rows: &Tensor, h: i64, w: i64, pixels: &[i64]) -> Tensor {
         Vec::with_capacity(count),
         Vec::with_capacity(count),
     ];
+    let taps_along = |dst: i64, len: i64| {
+        let (low, high, weight) = source_taps(dst as usize, len as usize);
+        (low as i64, high as i64, weight)
+    };
     for &p in pixels {
-        let (y0, y1, ly) = source_taps(p / wide, h);
-        let (x0, x1, lx) = source_taps(p % wide, w);
+        let (y0, y1, ly) = taps_along(p / wide, h);
+        let (x0, x1, lx) = taps_along(p % wide, w);
         let taps = [
             (y0 * w + x0, (1.0 - ly) * (1.0 - lx)),
             (y0 * w + x1, (1.0 - ly) * lx),
@@ -104,6 +99,56 @@ fn upsampled_rows(rows: &Tensor, h: i64, w: i64, pixels: &[i64]) -> Tensor {
         });
     }
     out.unwrap_or_else(|| Tensor::zeros([0, rows.size()[1]], (Kind::Float, device)))
+}
+
+/// `(k_sum [N, 1, C], B^T phi(K) [N, h * w, C])` of [`FeatureNetwork::refine_at`] on the
+/// host ([`key_sums`]) from the keys at 1/4 resolution `[N, h * w, C]` and the distance term
+/// `[N, 4 h w, C]`; `None` where a tensor cannot be read as `f32` (the caller then takes
+/// the tensor path).
+fn host_key_sums(
+    keys_low: &Tensor,
+    distance: Option<&Tensor>,
+    [n, h, w, c]: [i64; 4],
+) -> Option<(Tensor, Tensor)> {
+    let read = |t: &Tensor| Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view([-1]));
+    let keys = read(keys_low).ok()?;
+    let distance = match distance {
+        Some(d) => Some(read(d).ok()?),
+        None => None,
+    };
+    let [frames, cells, channels] = [n, h * w, c].map(|v| usize::try_from(v).unwrap_or(0));
+    let mut phi = vec![0.0f32; frames * cells * channels];
+    let mut k_sum = vec![0.0f32; frames * channels];
+    let per_frame = cells * channels;
+    if per_frame == 0 || keys.len() != frames * per_frame {
+        return None;
+    }
+    let mut jobs: Vec<FrameKeys<'_>> = keys
+        .chunks(per_frame)
+        .zip(phi.chunks_mut(per_frame))
+        .zip(k_sum.chunks_mut(channels))
+        .enumerate()
+        .map(|(i, ((keys_low, phi_low), k_sum))| FrameKeys {
+            keys_low,
+            distance: distance
+                .as_deref()
+                .and_then(|d| d.get(4 * i * per_frame..4 * (i + 1) * per_frame)),
+            phi_low,
+            k_sum,
+        })
+        .collect();
+    let (rows, columns) = (usize::try_from(h).ok()?, usize::try_from(w).ok()?);
+    if distance.is_some() && jobs.iter().any(|j| j.distance.is_none()) {
+        return None;
+    }
+    if !key_sums(&mut jobs, rows, columns, channels) {
+        return None;
+    }
+    drop(jobs);
+    Some((
+        Tensor::from_slice(&k_sum).view([n, 1, c]),
+        Tensor::from_slice(&phi).view([n, h * w, c]),
+    ))
 }
 
 /// The adjoint `B^T` of the 2x bilinear upsampling (`align_corners = false`) along axis
@@ -186,24 +231,39 @@ impl FeatureNetwork {
         let rows = f.view([n, c, h * w]).permute([0, 2, 1]).contiguous();
         let keys_low = rows.apply(&attention.key);
         let values_low = rows.apply(&attention.value);
-        let keys = keys_low
-            .permute([0, 2, 1])
-            .view([n, c, h, w])
-            .upsample_bilinear2d([big_h, big_w], false, None, None)
-            .view([n, c, length])
-            .permute([0, 2, 1]);
-        let keys = match &distance_term {
-            Some(rw) => keys + rw,
-            None => keys,
+        // k_sum [N, 1, C] and B^T phi(K) [N, h * w, C]: on the host in one sweep where no
+        // gradient is tracked (`key_sums`), otherwise as tensors.
+        let untracked = device == tch::Device::Cpu
+            && !keys_low.requires_grad()
+            && distance_term.as_ref().is_none_or(|t| !t.requires_grad());
+        let host = untracked
+            .then(|| host_key_sums(&keys_low, distance_term.as_ref(), [n, h, w, c]))
+            .flatten();
+        let (k_sum, phi_k_low) = match host {
+            Some(sums) => sums,
+            None => {
+                let keys = keys_low
+                    .permute([0, 2, 1])
+                    .view([n, c, h, w])
+                    .upsample_bilinear2d([big_h, big_w], false, None, None)
+                    .view([n, c, length])
+                    .permute([0, 2, 1]);
+                let keys = match &distance_term {
+                    Some(rw) => keys + rw,
+                    None => keys,
+                };
+                // phi = elu + 1; the constant joins after the sums: every pixel counts
+                // once in k_sum, and every 1/4-resolution cell receives bilinear weight
+                // 2 x 2 in all (B^T 1 = 4).
+                let elu_k = keys.elu();
+                let k_sum =
+                    elu_k.sum_dim_intlist([1].as_slice(), true, Kind::Float) + length as f64;
+                // [N, h, w, C]: B^T phi(K) on the pixel-major keys, no transposed copy.
+                let grid = elu_k.view([n, big_h, big_w, c]);
+                let phi_k_low = upsample_adjoint_axis(&upsample_adjoint_axis(&grid, 2), 1) + 4.0;
+                (k_sum, phi_k_low)
+            }
         };
-        // phi = elu + 1; the constant joins after the sums: every pixel counts once in
-        // k_sum, and every 1/4-resolution cell receives bilinear weight 2 x 2 in all
-        // (B^T 1 = 4).
-        let elu_k = keys.elu();
-        let k_sum = elu_k.sum_dim_intlist([1].as_slice(), true, Kind::Float) + length as f64;
-        // [N, h, w, C]: B^T phi(K) on the pixel-major keys, no transposed copy.
-        let grid = elu_k.view([n, big_h, big_w, c]);
-        let phi_k_low = upsample_adjoint_axis(&upsample_adjoint_axis(&grid, 2), 1) + 4.0;
         // KV [N, C, C] = sum over the 1/4-resolution cells of (B^T phi(K)) (f W_V)^T.
         let kv = phi_k_low
             .view([n, h * w, c])
@@ -445,8 +505,17 @@ mod tests {
             let corners = vec![0, 2 * w - 1, (2 * h - 1) * 2 * w, 4 * h * w - 1, 37, 37];
             let every: Vec<i64> = (0..4 * h * w).collect();
             let pixels = vec![corners, every];
+            // Without a gradient the key sums run on the host; with one, as tensors.
             let sparse = tch::no_grad(|| net.refine_at(&features, geometry, &pixels)).unwrap();
+            let tracked = net.refine_at(&features, geometry, &pixels).unwrap();
+            assert!(tracked[0].requires_grad() && !sparse[0].requires_grad());
             for (frame, list) in pixels.iter().enumerate() {
+                let error = max_abs_diff(&sparse[frame], &tracked[frame].detach());
+                let scale = tracked[frame].abs().max().double_value(&[]);
+                assert!(
+                    error < 1e-5 * scale.max(1.0),
+                    "frame {frame}: {error} at {scale}"
+                );
                 let expected = gathered(&full, frame as i64, list);
                 let error = max_abs_diff(&sparse[frame], &expected);
                 let scale = expected.abs().max().double_value(&[]);

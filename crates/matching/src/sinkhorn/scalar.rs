@@ -17,6 +17,10 @@ use faer::traits::pulp;
 /// `#[target_feature]` one, so the features reach it for certain; a closure handed to
 /// [`dispatch`] is left to the inliner's judgement, and when it is not inlined it runs at
 /// the baseline's SSE2 width (as `perf annotate` showed for the exp-domain iteration).
+///
+/// Exported for the other crates' host kernels (the network's key sums); the kernel's
+/// generic parameter must be bound by [`SinkhornScalar`], which must be in scope.
+#[macro_export]
 macro_rules! simd_kernel {
     (
         $(#[$meta:meta])*
@@ -50,7 +54,7 @@ macro_rules! simd_kernel {
         }
     };
 }
-pub(crate) use simd_kernel;
+pub(crate) use crate::simd_kernel;
 
 /// Runs `f` with the processor's widest SIMD feature set enabled for everything that
 /// inlines into it.
