@@ -4,6 +4,7 @@
 use anchorreg_geometry::{PinholeCamera, Se3};
 use anchorreg_rgbd::preprocess::{PreprocessConfig, preprocess, resize_camera};
 use anchorreg_rgbd::{Clip, RgbdFrame};
+use rayon::prelude::*;
 use tch::{Device, Kind, Tensor};
 
 use crate::RegisterError;
@@ -158,25 +159,34 @@ impl PreparedClip {
         }
         let config = PreprocessConfig::new(size).with_depth_range(1e-3, max_depth);
         let s = size as usize;
+        // Each frame's crop, resize and point grids on its own core (a pair: both at once).
+        let per_frame = frames
+            .par_iter()
+            .map(|frame| {
+                let f = preprocess(frame, &config).map_err(|e| RegisterError::Data {
+                    reason: format!("frame {}: {e}", frame.name),
+                })?;
+                let chw: Vec<f32> = (0..3)
+                    .flat_map(|c| {
+                        f.color
+                            .iter()
+                            .skip(c)
+                            .step_by(3)
+                            .map(|v| f32::from(*v) / 255.0)
+                            .collect::<Vec<_>>()
+                    })
+                    .collect();
+                let half = PointGrid::from_frame(&f, s / 2, s / 2)?;
+                let quarter = PointGrid::from_frame(&f, s / 4, s / 4)?;
+                Ok((chw, half, quarter))
+            })
+            .collect::<Result<Vec<_>, RegisterError>>()?;
         let mut images = Vec::with_capacity(frames.len());
         let (mut half, mut quarter) = (Vec::new(), Vec::new());
-        for frame in frames {
-            let f = preprocess(frame, &config).map_err(|e| RegisterError::Data {
-                reason: format!("frame {}: {e}", frame.name),
-            })?;
-            let chw: Vec<f32> = (0..3)
-                .flat_map(|c| {
-                    f.color
-                        .iter()
-                        .skip(c)
-                        .step_by(3)
-                        .map(|v| f32::from(*v) / 255.0)
-                        .collect::<Vec<_>>()
-                })
-                .collect();
+        for (chw, h, q) in per_frame {
             images.push(Tensor::from_slice(&chw).view([3, s as i64, s as i64]));
-            half.push(PointGrid::from_frame(&f, s / 2, s / 2)?);
-            quarter.push(PointGrid::from_frame(&f, s / 4, s / 4)?);
+            half.push(h);
+            quarter.push(q);
         }
         let hw = (s / 2) as i64;
         let half_points = Tensor::stack(
