@@ -8,8 +8,6 @@
 //! most confident matches.
 
 use crate::MatchingError;
-use crate::sinkhorn::SinkhornScalar;
-use crate::sinkhorn::scalar_kernels::max_of;
 
 /// A hard match with its confidence (the plan or score entry).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -188,92 +186,46 @@ pub fn mutual_best_augmented(
     threshold: f64,
 ) -> Vec<(usize, usize, f64)> {
     use rayon::prelude::*;
+    type Best = (f32, usize);
     const BLOCKS: usize = 8;
     let c = n + 1;
-    if plan.len() < m * c || u32::try_from(m).is_err() {
-        return Vec::new();
-    }
     let rows_per_block = m.div_ceil(BLOCKS).max(1);
-    let scan = |block: usize| -> ColumnScan {
+    let scan = |block: usize| -> (Vec<Best>, Vec<Best>) {
         let rows = block * rows_per_block..((block + 1) * rows_per_block).min(m);
-        let mut out = ColumnScan {
-            row_best: Vec::with_capacity(rows.len()),
-            col_max: vec![f32::NEG_INFINITY; n],
-            col_row: vec![u32::MAX; n],
-        };
-        scan_rows(
-            plan,
-            c,
-            n,
-            rows.start,
-            rows.end,
-            &mut out.row_best,
-            &mut out.col_max,
-            &mut out.col_row,
-        );
-        out
+        let mut col_best = vec![(f32::NEG_INFINITY, usize::MAX); n];
+        let mut row_best = Vec::with_capacity(rows.len());
+        for i in rows {
+            let mut best = (f32::NEG_INFINITY, usize::MAX);
+            for (j, (&v, cb)) in plan[i * c..i * c + n].iter().zip(&mut col_best).enumerate() {
+                if v > best.0 {
+                    best = (v, j);
+                }
+                if v > cb.0 {
+                    *cb = (v, i);
+                }
+            }
+            row_best.push(best);
+        }
+        (row_best, col_best)
     };
     let blocks = m.div_ceil(rows_per_block);
-    let scanned: Vec<ColumnScan> = (0..blocks).into_par_iter().map(scan).collect();
+    let scanned: Vec<(Vec<Best>, Vec<Best>)> = (0..blocks).into_par_iter().map(scan).collect();
     // Earlier blocks hold smaller rows: a later block wins a column only with a larger value.
-    let mut col_best = vec![(f32::NEG_INFINITY, u32::MAX); n];
-    for block in &scanned {
-        for ((best, &value), &row) in col_best.iter_mut().zip(&block.col_max).zip(&block.col_row) {
-            if value > best.0 {
-                *best = (value, row);
+    let mut col_best = vec![(f32::NEG_INFINITY, usize::MAX); n];
+    for (_, block_cols) in &scanned {
+        for (best, &candidate) in col_best.iter_mut().zip(block_cols) {
+            if candidate.0 > best.0 {
+                *best = candidate;
             }
         }
     }
     scanned
         .into_iter()
-        .flat_map(|block| block.row_best)
+        .flat_map(|(rows, _)| rows)
         .enumerate()
-        .filter(|&(i, (v, j))| j < n && f64::from(v) >= threshold && col_best[j].1 as usize == i)
+        .filter(|&(i, (v, j))| j < n && f64::from(v) >= threshold && col_best[j].1 == i)
         .map(|(i, (v, j))| (i, j, f64::from(v)))
         .collect()
-}
-
-/// One row block's scan in [`mutual_best_augmented`]: each row's best `(value, column)`
-/// (`(-inf, usize::MAX)` where no entry beats `-inf`), and the block's column maxima with
-/// the first row that reaches each.
-struct ColumnScan {
-    row_best: Vec<(f32, usize)>,
-    col_max: Vec<f32>,
-    col_row: Vec<u32>,
-}
-
-crate::simd_kernel! {
-    /// Rows `first..end` of the augmented plan (rows of `c` entries, the inner `n` read)
-    /// into a [`ColumnScan`]'s parts. The column update is a branch-free select of value
-    /// and row (the strict `>` keeps the first row of a tie, rows ascending), the row's
-    /// argmax a vectorized maximum and then the first column equal to it: the same choices
-    /// as one scalar scan with `>`, at the SIMD width (NaN never wins either way).
-    fn scan_rows<T: SinkhornScalar>(
-        plan: &[T],
-        c: usize,
-        n: usize,
-        first: usize,
-        end: usize,
-        row_best: &mut Vec<(T, usize)>,
-        col_max: &mut [T],
-        col_row: &mut [u32],
-    ) -> () {
-        for i in first..end {
-            let row = &plan[i * c..i * c + n];
-            let index = i as u32;
-            for ((v, best), at) in row.iter().zip(col_max.iter_mut()).zip(col_row.iter_mut()) {
-                let wins = *v > *best;
-                *best = if wins { *v } else { *best };
-                *at = if wins { index } else { *at };
-            }
-            let top = max_of(row);
-            let best = match row.iter().position(|v| *v == top) {
-                Some(j) if top > T::NEG_INFINITY => (top, j),
-                _ => (T::NEG_INFINITY, usize::MAX),
-            };
-            row_best.push(best);
-        }
-    }
 }
 
 #[cfg(test)]

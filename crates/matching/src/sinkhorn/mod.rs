@@ -64,10 +64,6 @@ pub mod batch;
 pub mod fast;
 pub mod reference;
 mod scalar;
-/// The slice kernels the other modules of the crate share.
-pub(crate) mod scalar_kernels {
-    pub(crate) use super::scalar::max_of;
-}
 
 pub use backward::{
     BackwardOptions, BackwardSolver, PlanGradient, SinkhornGradient, sinkhorn_backward,
