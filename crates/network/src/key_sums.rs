@@ -28,6 +28,21 @@ pub(crate) fn source_taps(dst: usize, len: usize) -> (usize, usize, f32) {
     (low, high, src - low as f32)
 }
 
+/// The four cells and weights of the 2x bilinear upsampling at the pixel whose row and
+/// column have the [`source_taps`] `row` and `column`, on a map `w` cells wide.
+pub(crate) fn bilinear_taps(
+    (y0, y1, ly): (usize, usize, f32),
+    (x0, x1, lx): (usize, usize, f32),
+    w: usize,
+) -> [(usize, f32); 4] {
+    [
+        (y0 * w + x0, (1.0 - ly) * (1.0 - lx)),
+        (y0 * w + x1, (1.0 - ly) * lx),
+        (y1 * w + x0, ly * (1.0 - lx)),
+        (y1 * w + x1, ly * lx),
+    ]
+}
+
 /// One frame's key sums: `keys_low` `[h * w, c]` and `distance` `[4 h w, c]` (or none)
 /// row-major in; `phi_low` `[h * w, c]` and `k_sum` `[c]` out, as in the module docs.
 pub(crate) struct FrameKeys<'a> {
@@ -82,14 +97,8 @@ anchorreg_matching::simd_kernel! {
         // The row's keys, then their `elu`; `negative` holds `exp(min(k, 0))`.
         let mut keys = vec![T::ZERO; wide * c];
         let mut negative = vec![T::ZERO; wide * c];
-        let taps_of = |(y0, y1, ly): (usize, usize, f32), (x0, x1, lx): (usize, usize, f32)| {
-            let weight = |a: f32| T::from_f64(f64::from(a));
-            [
-                (y0 * w + x0, weight((1.0 - ly) * (1.0 - lx))),
-                (y0 * w + x1, weight((1.0 - ly) * lx)),
-                (y1 * w + x0, weight(ly * (1.0 - lx))),
-                (y1 * w + x1, weight(ly * lx)),
-            ]
+        let taps_of = |row, column| {
+            bilinear_taps(row, column, w).map(|(cell, a)| (cell, T::from_f64(f64::from(a))))
         };
         let columns: Vec<(usize, usize, f32)> = (0..wide).map(|x| source_taps(x, w)).collect();
         for y in 0..tall {

@@ -28,7 +28,7 @@ use tch::{Kind, Tensor};
 use crate::attention::{SOFTMAX_QUERY_CHUNK, chunked_softmax_attention};
 use crate::config::FEATURE_CHANNELS;
 use crate::embedding::AnchorGeometry;
-use crate::key_sums::{FrameKeys, key_sums, source_taps};
+use crate::key_sums::{FrameKeys, bilinear_taps, key_sums, source_taps};
 use crate::model::FeatureNetwork;
 use crate::tensor_util::ensure_shape;
 use crate::{NetworkError, Result};
@@ -49,21 +49,15 @@ fn upsampled_rows(rows: &Tensor, h: i64, w: i64, pixels: &[i64]) -> Tensor {
         Vec::with_capacity(count),
         Vec::with_capacity(count),
     ];
-    let taps_along = |dst: i64, len: i64| {
-        let (low, high, weight) = source_taps(dst as usize, len as usize);
-        (low as i64, high as i64, weight)
-    };
+    let [rows_low, columns_low] = [h, w].map(|v| v as usize);
     for &p in pixels {
-        let (y0, y1, ly) = taps_along(p / wide, h);
-        let (x0, x1, lx) = taps_along(p % wide, w);
-        let taps = [
-            (y0 * w + x0, (1.0 - ly) * (1.0 - lx)),
-            (y0 * w + x1, (1.0 - ly) * lx),
-            (y1 * w + x0, ly * (1.0 - lx)),
-            (y1 * w + x1, ly * lx),
-        ];
-        for (t, (i, wt)) in taps.into_iter().enumerate() {
-            index[t].push(i);
+        let row = source_taps((p / wide) as usize, rows_low);
+        let column = source_taps((p % wide) as usize, columns_low);
+        for (t, (i, wt)) in bilinear_taps(row, column, columns_low)
+            .into_iter()
+            .enumerate()
+        {
+            index[t].push(i as i64);
             weight[t].push(wt);
         }
     }
@@ -116,7 +110,8 @@ fn host_key_sums(
         Some(d) => Some(read(d).ok()?),
         None => None,
     };
-    let [frames, cells, channels] = [n, h * w, c].map(|v| usize::try_from(v).unwrap_or(0));
+    let [frames, rows, columns, channels] = [n, h, w, c].map(|v| usize::try_from(v).unwrap_or(0));
+    let cells = rows * columns;
     let mut phi = vec![0.0f32; frames * cells * channels];
     let mut k_sum = vec![0.0f32; frames * channels];
     let per_frame = cells * channels;
@@ -137,7 +132,6 @@ fn host_key_sums(
             k_sum,
         })
         .collect();
-    let (rows, columns) = (usize::try_from(h).ok()?, usize::try_from(w).ok()?);
     if distance.is_some() && jobs.iter().any(|j| j.distance.is_none()) {
         return None;
     }
