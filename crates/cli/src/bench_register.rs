@@ -628,6 +628,20 @@ fn profile(args: &SpeedArgs) -> Result<()> {
             let _ = net.refine_at(&backbone.features, Some(&geometry), &pixels)?;
             Ok(())
         })?;
+        // The unfused head over the rows against the fused descriptors, twice in turn
+        // against drift of the machine's speed.
+        for _ in 0..2 {
+            time("refine_at + fine head", &mut || {
+                for rows in net.refine_at(&backbone.features, Some(&geometry), &pixels)? {
+                    let _ = net.fine_row_descriptors(&rows)?;
+                }
+                Ok(())
+            })?;
+            time("fine_descriptors_at (fused)", &mut || {
+                let _ = net.fine_descriptors_at(&backbone.features, Some(&geometry), &pixels)?;
+                Ok(())
+            })?;
+        }
         let fine = net.refine(&backbone.features, Some(&geometry))?;
         time("fine descriptors", &mut || {
             let _ = net.fine_descriptors(&fine)?;

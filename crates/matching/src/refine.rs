@@ -14,6 +14,7 @@
 use rayon::prelude::*;
 
 use crate::MatchingError;
+use crate::sinkhorn::scalar::{SinkhornScalar, dot};
 
 /// A refined position with its heat-map confidences.
 #[derive(Debug, Clone, PartialEq)]
@@ -179,6 +180,83 @@ pub fn soft_argmax_batch(
         .collect()
 }
 
+/// The correlation `<c_m, g_e>` of every window entry `e` with the centre feature of its
+/// match `m = e / window`: `centres` `[M, d]` and `targets` `[U, d]` row-major `f32`
+/// features, `rows` the `M * window` rows of `targets` the window entries read (a window
+/// pixel shared by several windows is stored once). The scores of [`soft_argmax`] without
+/// gathering an `M x window x d` block: one dot product per entry.
+///
+/// # Errors
+/// [`MatchingError::ShapeMismatch`] when the lengths do not fit `d` and `window`,
+/// [`MatchingError::IndexOutOfRange`] for a row past the end of `targets`.
+///
+/// # Example
+/// ```
+/// use anchorreg_matching::refine::window_correlations;
+/// // Two matches with 2-pixel windows over three distinct 2-channel targets.
+/// let centres = [1.0f32, 0.0, /* */ 0.0, 2.0];
+/// let targets = [1.0f32, 1.0, /* */ 3.0, 0.0, /* */ 0.0, 0.5];
+/// let scores = window_correlations(&centres, &targets, &[0, 1, 1, 2], 2, 2)?;
+/// assert_eq!(scores, [1.0, 3.0, 0.0, 1.0]);
+/// # Ok::<(), anchorreg_matching::MatchingError>(())
+/// ```
+pub fn window_correlations(
+    centres: &[f32],
+    targets: &[f32],
+    rows: &[usize],
+    d: usize,
+    window: usize,
+) -> Result<Vec<f64>, MatchingError> {
+    let matches = if d == 0 || window == 0 {
+        0
+    } else {
+        centres.len() / d
+    };
+    if d == 0 || window == 0 || centres.len() != matches * d || rows.len() != matches * window {
+        return Err(MatchingError::ShapeMismatch {
+            what: "window correlations",
+            expected: format!("{matches} centres of {d} channels and {window} rows each"),
+            got: format!("{} centre values and {} rows", centres.len(), rows.len()),
+        });
+    }
+    if !targets.len().is_multiple_of(d) {
+        return Err(MatchingError::ShapeMismatch {
+            what: "window correlation targets",
+            expected: format!("rows of {d} channels"),
+            got: format!("{} values", targets.len()),
+        });
+    }
+    let len = targets.len() / d;
+    if let Some(&index) = rows.iter().find(|&&r| r >= len) {
+        return Err(MatchingError::IndexOutOfRange {
+            what: "window correlation rows",
+            index,
+            len,
+        });
+    }
+    let mut out = vec![0.0; rows.len()];
+    correlate(centres, targets, rows, d, window, &mut out);
+    Ok(out)
+}
+
+crate::simd_kernel! {
+    /// [`window_correlations`] after its checks (generic over the precision only so that
+    /// the SIMD dispatch applies; called in `f32`).
+    fn correlate<T: SinkhornScalar>(
+        centres: &[T],
+        targets: &[T],
+        rows: &[usize],
+        d: usize,
+        window: usize,
+        out: &mut [f64],
+    ) -> () {
+        for (entry, (score, &row)) in out.iter_mut().zip(rows).enumerate() {
+            let centre = &centres[entry / window * d..][..d];
+            *score = dot(centre, &targets[row * d..][..d]).to_f64();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -190,6 +268,43 @@ mod tests {
         (0..w * w)
             .map(|k| [(k % w) as f64, (k / w) as f64])
             .collect()
+    }
+
+    #[test]
+    fn window_correlations_equal_the_dot_products_of_the_gathered_rows() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        // 37 channels: a full SIMD block and a remainder.
+        let (matches, window, d, distinct) = (6, 9, 37, 20);
+        let values = |n: usize, rng: &mut ChaCha8Rng| -> Vec<f32> {
+            (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
+        };
+        let centres = values(matches * d, &mut rng);
+        let targets = values(distinct * d, &mut rng);
+        let rows: Vec<usize> = (0..matches * window)
+            .map(|_| rng.random_range(0..distinct))
+            .collect();
+        let scores = window_correlations(&centres, &targets, &rows, d, window).unwrap();
+        for (entry, score) in scores.iter().enumerate() {
+            let (m, row) = (entry / window, rows[entry]);
+            let expected: f64 = (0..d)
+                .map(|k| f64::from(centres[m * d + k]) * f64::from(targets[row * d + k]))
+                .sum();
+            assert_relative_eq!(*score, expected, epsilon = 1e-5);
+        }
+        let mut past = rows.clone();
+        past[7] = distinct;
+        assert!(matches!(
+            window_correlations(&centres, &targets, &past, d, window),
+            Err(MatchingError::IndexOutOfRange { index, .. }) if index == distinct
+        ));
+        assert!(matches!(
+            window_correlations(&centres, &targets, &rows[1..], d, window),
+            Err(MatchingError::ShapeMismatch { .. })
+        ));
+        assert!(matches!(
+            window_correlations(&centres, &targets[1..], &rows, d, window),
+            Err(MatchingError::ShapeMismatch { .. })
+        ));
     }
 
     #[test]

@@ -1,11 +1,14 @@
-//! The test-time fine features: [`FeatureNetwork::refine_at`] with linear attention and the
-//! distance embedding, as the registrar calls it for one pair (`N = 2` frames), at 128x128
+//! The test-time fine descriptors: [`FeatureNetwork::fine_descriptors_at`] (the fused path
+//! the registrar calls) against [`FeatureNetwork::refine_at`] followed by
+//! [`FeatureNetwork::fine_row_descriptors`] (the rows, then the head), with linear attention
+//! and the distance embedding, for one pair (`N = 2` frames), at 128x128
 //! and 256x256 inputs (1/4-resolution features of 32^2 and 64^2 cells, 1/2-resolution maps
 //! of 64^2 and 128^2 pixels), 64 anchors, 400 centre pixels in frame 0 and 400 windows of
 //! 5x5 in frame 1 (their distinct pixels), on 2 libtorch threads, without gradients.
 //!
-//! Prints the median and the fastest of `--reps N` timed calls (default 30) after 3 warm-up
-//! calls. Usage: `cargo bench -p anchorreg-network --bench fine_features [-- --reps N]`.
+//! Prints the median and the fastest of `--reps N` timed calls of each (default 30, the two
+//! alternating call by call) after 3 warm-up calls. Usage:
+//! `cargo bench -p anchorreg-network --bench fine_features [-- --reps N] [--only fused]`.
 
 use std::time::Instant;
 
@@ -24,13 +27,16 @@ fn main() {
         .and_then(|i| args.get(i + 1))
         .and_then(|v| v.parse().ok())
         .unwrap_or(30usize);
+    let only_fused = args.windows(2).any(|a| a[0] == "--only" && a[1] == "fused");
     tch::set_num_threads(2);
     tch::manual_seed(0);
     let mut config = NetworkConfig::default();
     config.attention.mode = AttentionMode::Linear;
     let net = FeatureNetwork::with_seed(&config, Device::Cpu, 0).expect("network");
-    println!("| input | pixels (frame 0 / frame 1) | median ms | fastest ms |");
-    println!("|---|---|---|---|");
+    println!(
+        "| input | pixels (frame 0 / frame 1) | rows + head median ms | fastest | fused median ms | fastest | fused / rows + head |"
+    );
+    println!("|---|---|---|---|---|---|---|");
     for size in [128i64, 256] {
         let (h, w) = (size / 4, size / 4);
         let (big_h, big_w) = (2 * h, 2 * w);
@@ -64,27 +70,48 @@ fn main() {
         windows.sort_unstable();
         windows.dedup();
         let pixels = vec![centres, windows];
-        let call = || {
-            tch::no_grad(|| net.refine_at(&features, Some(&geometry), &pixels)).expect("refine_at")
+        let unfused = || {
+            tch::no_grad(|| -> Vec<Tensor> {
+                let rows = net
+                    .refine_at(&features, Some(&geometry), &pixels)
+                    .expect("refine_at");
+                rows.iter()
+                    .map(|r| net.fine_row_descriptors(r).expect("head"))
+                    .collect()
+            })
+        };
+        let fused = || {
+            tch::no_grad(|| net.fine_descriptors_at(&features, Some(&geometry), &pixels))
+                .expect("fine_descriptors_at")
         };
         for _ in 0..3 {
-            call();
+            unfused();
+            fused();
         }
-        let mut times: Vec<f64> = (0..reps)
-            .map(|_| {
-                let t = Instant::now();
-                let rows = call();
-                std::hint::black_box(rows);
-                t.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        times.sort_by(f64::total_cmp);
+        let time = |f: &dyn Fn() -> Vec<Tensor>| {
+            let t = Instant::now();
+            std::hint::black_box(f());
+            t.elapsed().as_secs_f64() * 1e3
+        };
+        let (mut rows_head, mut fused_times) = (Vec::new(), Vec::new());
+        for _ in 0..reps {
+            if !only_fused {
+                rows_head.push(time(&unfused));
+            }
+            fused_times.push(time(&fused));
+        }
+        let stats = |t: &mut Vec<f64>| {
+            t.sort_by(f64::total_cmp);
+            t.get(t.len() / 2)
+                .map_or((f64::NAN, f64::NAN), |m| (*m, t[0]))
+        };
+        let (rows_median, rows_fastest) = stats(&mut rows_head);
+        let (fused_median, fused_fastest) = stats(&mut fused_times);
         println!(
-            "| {size} | {} / {} | {:.2} | {:.2} |",
+            "| {size} | {} / {} | {rows_median:.2} | {rows_fastest:.2} | {fused_median:.2} | {fused_fastest:.2} | {:.2} |",
             pixels[0].len(),
             pixels[1].len(),
-            times[times.len() / 2],
-            times[0]
+            fused_median / rows_median,
         );
     }
 }

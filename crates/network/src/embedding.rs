@@ -190,29 +190,49 @@ fn mean_distance_on_host(
         usize::try_from(p).ok()?,
         usize::try_from(k).ok()?,
     );
+    if coords.len() != n * 3 * p || anchor_coords.len() != n * k * 3 || valid.len() != n * k {
+        return None;
+    }
     let mut rho = vec![0.0f32; n * p];
     for (frame, out) in rho.chunks_mut(p.max(1)).enumerate().take(n) {
-        let base = frame * 3 * p;
-        let (xs, rest) = coords[base..base + 3 * p].split_at(p);
-        let (ys, zs) = rest.split_at(p);
-        let mut count = 0.0f32;
-        for a in 0..k {
-            if valid[frame * k + a] <= 0.5 {
-                continue;
-            }
-            count += 1.0;
-            let [ax, ay, az] = [0, 1, 2].map(|c| anchor_coords[(frame * k + a) * 3 + c]);
-            for (((o, x), y), z) in out.iter_mut().zip(xs).zip(ys).zip(zs) {
-                let (dx, dy, dz) = (x - ax, y - ay, z - az);
-                *o += (dx * dx + dy * dy + dz * dz).max(1e-12).sqrt();
-            }
-        }
-        let scale = 1.0 / count.max(1.0);
-        for o in out.iter_mut() {
-            *o *= scale;
-        }
+        frame_mean_distance(
+            &coords[frame * 3 * p..(frame + 1) * 3 * p],
+            &anchor_coords[frame * k * 3..(frame + 1) * k * 3],
+            &valid[frame * k..(frame + 1) * k],
+            out,
+        );
     }
     Some(Tensor::from_slice(&rho).view([n as i64, p as i64]))
+}
+
+/// `rho` of one frame on the host: `points` channel-major `[3, P]`, `anchors` `[K, 3]`,
+/// `anchor_valid` `[K]` (0/1), `rho` `[P]` out (0 without a valid anchor).
+pub(crate) fn frame_mean_distance(
+    points: &[f32],
+    anchors: &[f32],
+    anchor_valid: &[f32],
+    rho: &mut [f32],
+) {
+    let p = rho.len();
+    let (xs, rest) = points.split_at(p.min(points.len()));
+    let (ys, zs) = rest.split_at(p.min(rest.len()));
+    rho.fill(0.0);
+    let mut count = 0.0f32;
+    for (anchor, valid) in anchors.chunks_exact(3).zip(anchor_valid) {
+        if *valid <= 0.5 {
+            continue;
+        }
+        count += 1.0;
+        let [ax, ay, az] = [anchor[0], anchor[1], anchor[2]];
+        for (((o, x), y), z) in rho.iter_mut().zip(xs).zip(ys).zip(zs) {
+            let (dx, dy, dz) = (x - ax, y - ay, z - az);
+            *o += (dx * dx + dy * dy + dz * dz).max(1e-12).sqrt();
+        }
+    }
+    let scale = 1.0 / count.max(1.0);
+    for o in rho.iter_mut() {
+        *o *= scale;
+    }
 }
 
 /// The sinusoidal encoding of `x` (any shape `S`) with `dim` channels: `[S.., dim]`, sine and

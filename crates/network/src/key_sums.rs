@@ -81,8 +81,9 @@ pub(crate) fn key_sums(frames: &mut [FrameKeys<'_>], h: usize, w: usize, c: usiz
 
 anchorreg_matching::simd_kernel! {
     /// [`key_sums`] of one frame, one row of the `2h x 2w` map at a time (generic over the
-    /// precision only so that the SIMD dispatch applies; called in `f32`).
-    fn frame_key_sums<T: SinkhornScalar>(
+    /// precision only so that the SIMD dispatch applies; called in `f32`). Slices must fit
+    /// as [`key_sums`] checks.
+    pub(crate) fn frame_key_sums<T: SinkhornScalar>(
         keys_low: &[T],
         distance: Option<&[T]>,
         phi_low: &mut [T],

@@ -34,6 +34,7 @@ pub mod device;
 pub mod embedding;
 pub mod error;
 pub mod gru;
+mod host_fine;
 mod key_sums;
 pub mod model;
 pub mod scalars;

@@ -22,12 +22,13 @@
 //! to every pixel in chunks ([`crate::attention::chunked_softmax_attention`]);
 //! [`FeatureNetwork::refine_map_at`] scatters such rows into a full map for training.
 
-use tch::nn::Module;
+use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
 use crate::attention::{SOFTMAX_QUERY_CHUNK, chunked_softmax_attention};
 use crate::config::FEATURE_CHANNELS;
 use crate::embedding::AnchorGeometry;
+use crate::host_fine::{FineWeights, FrameEmbedding, FrameFine, fine_descriptors};
 use crate::key_sums::{FrameKeys, bilinear_taps, key_sums, source_taps};
 use crate::model::FeatureNetwork;
 use crate::tensor_util::ensure_shape;
@@ -173,6 +174,31 @@ fn upsample_adjoint_axis(g: &Tensor, dim: i64) -> Tensor {
     low
 }
 
+/// [`crate::embedding::FlatGeometry`] on the host: points `[N, 3, L]` (channel-major),
+/// point validity `[N, L]`, anchors `[N, K, 3]`, anchor validity `[N, K]`, and `sigma_d`.
+struct HostGeometry {
+    points: Vec<f32>,
+    point_valid: Vec<f32>,
+    anchors: Vec<f32>,
+    anchor_valid: Vec<f32>,
+    sigma: f32,
+}
+
+/// The key side of the linear attention of [`FeatureNetwork::refine_at`], shared by every
+/// query of a frame.
+struct LinearKeys {
+    /// `[N, C, h, w]` of the features.
+    shape: [i64; 4],
+    /// `[N, h * w, C]`: the features as rows at 1/4 resolution.
+    rows: Tensor,
+    /// `[N, L, C]`: `r_p W_R` at every pixel, where the distance embedding is on.
+    distance_term: Option<Tensor>,
+    /// `[N, 1, C]`: `sum_p phi(k_p)`.
+    k_sum: Tensor,
+    /// `[N, C, C]`: `sum_p phi(k_p) v_p^T`.
+    kv: Tensor,
+}
+
 impl FeatureNetwork {
     /// `Z_i` at the flat pixels `pixels[i]` (`y * 2w + x` on the `2h x 2w` grid) of each frame
     /// of `features [N, 128, h, w]`: `[P_i, 128]` per frame, equal (up to `f32` rounding) to
@@ -185,6 +211,274 @@ impl FeatureNetwork {
         geometry: Option<&AnchorGeometry<'_>>,
         pixels: &[Vec<i64>],
     ) -> Result<Vec<Tensor>> {
+        let [_, _, _, _, length] = Self::check_pixels(features, pixels)?;
+        let attention = &self.attention;
+        if self.config.attention.mode.uses_softmax(length as usize) {
+            return self.softmax_rows_at(features, geometry, pixels);
+        }
+        let keys = self.linear_keys(features, geometry)?;
+        let [_, _, h, w] = keys.shape;
+        let device = self.device();
+        let mut out = Vec::with_capacity(pixels.len());
+        for (frame, list) in pixels.iter().enumerate() {
+            let i = frame as i64;
+            let x = upsampled_rows(&keys.rows.get(i), h, w, list);
+            let q = attention.query.forward(&x);
+            let q = match &keys.distance_term {
+                Some(rw) => {
+                    let index = Tensor::from_slice(list).to_device(device);
+                    q + rw.get(i).index_select(0, &index)
+                }
+                None => q,
+            };
+            let phi_q = q.elu() + 1.0;
+            let normaliser = phi_q.matmul(&keys.k_sum.get(i).transpose(0, 1));
+            let attended = phi_q.matmul(&keys.kv.get(i)) / normaliser.clamp_min(1e-12);
+            out.push(if attention.config.residual {
+                x + attended
+            } else {
+                attended
+            });
+        }
+        Ok(out)
+    }
+
+    /// The fine descriptors at the flat pixels `pixels[i]` of each frame: the
+    /// [`Self::fine_row_descriptors`] of the [`Self::refine_at`] rows, `[P_i, D]` per frame.
+    ///
+    /// With linear attention and a fine head `W_H` the head joins the attention's products:
+    /// it is linear and bias-free, so for `z_p = x_p + phi(q_p) KV / (phi(q_p) . k_sum)`
+    ///
+    /// ```text
+    /// z_p W_H^T = x_p W_H^T + phi(q_p) (KV W_H^T) / (phi(q_p) . k_sum),
+    /// [q_p | x_p W_H^T] = B (f [W_Q; W_H]^T) at p  (+ r_p W_R on the query part),
+    /// ```
+    ///
+    /// one `[P, C] x [C, D + 1]` product per frame gives numerator and normaliser, and the
+    /// query and head projections run at 1/4 resolution where a frame reads more pixels
+    /// than the map has cells (the windows of the target frame), at the pixels otherwise.
+    /// Equal to the unfused rows up to `f32` rounding.
+    pub fn fine_descriptors_at(
+        &self,
+        features: &Tensor,
+        geometry: Option<&AnchorGeometry<'_>>,
+        pixels: &[Vec<i64>],
+    ) -> Result<Vec<Tensor>> {
+        let [_, _, _, _, length] = Self::check_pixels(features, pixels)?;
+        let attention = &self.attention;
+        let head = self.fine_head.as_ref().filter(|head| {
+            head.bs.is_none()
+                && attention.query.bs.is_none()
+                && !self.config.attention.mode.uses_softmax(length as usize)
+        });
+        let Some(head) = head else {
+            return self
+                .refine_at(features, geometry, pixels)?
+                .iter()
+                .map(|rows| self.fine_row_descriptors(rows))
+                .collect();
+        };
+        if let Some(out) = self.host_fine_descriptors(features, geometry, pixels, head)? {
+            return Ok(out);
+        }
+        let keys = self.linear_keys(features, geometry)?;
+        let [_, c, h, w] = keys.shape;
+        let d = head.ws.size()[0];
+        let device = self.device();
+        // [C + D, C]: the query and head projections stacked, one product for both.
+        let query_head = Tensor::cat(&[&attention.query.ws, &head.ws], 0).transpose(0, 1);
+        let head_t = head.ws.transpose(0, 1);
+        let mut out = Vec::with_capacity(pixels.len());
+        for (frame, list) in pixels.iter().enumerate() {
+            let i = frame as i64;
+            let rows = keys.rows.get(i);
+            // B and the projections commute: project the fewer rows.
+            let projected = if list.len() as i64 > h * w {
+                upsampled_rows(&rows.matmul(&query_head), h, w, list)
+            } else {
+                upsampled_rows(&rows, h, w, list).matmul(&query_head)
+            };
+            let q = projected.narrow(1, 0, c);
+            let q = match &keys.distance_term {
+                Some(rw) => {
+                    let index = Tensor::from_slice(list).to_device(device);
+                    q + rw.get(i).index_select(0, &index)
+                }
+                None => q,
+            };
+            let phi_q = q.elu() + 1.0;
+            // [C, D + 1]: KV W_H^T beside k_sum^T.
+            let products = Tensor::cat(
+                &[
+                    keys.kv.get(i).matmul(&head_t),
+                    keys.k_sum.get(i).transpose(0, 1),
+                ],
+                1,
+            );
+            let attended = phi_q.matmul(&products);
+            let normaliser = attended.narrow(1, d, 1).clamp_min(1e-12);
+            let attended = attended.narrow(1, 0, d) / normaliser;
+            let z = if attention.config.residual {
+                projected.narrow(1, c, d) + attended
+            } else {
+                attended
+            };
+            let norm = z
+                .square()
+                .sum_dim_intlist([1].as_slice(), true, Kind::Float)
+                .clamp_min(1e-12)
+                .sqrt();
+            out.push(z / norm);
+        }
+        Ok(out)
+    }
+
+    /// [`Self::fine_descriptors_at`] on the host ([`crate::host_fine`]) where nothing asks
+    /// for a gradient and everything lives on the CPU; `None` otherwise (and where the
+    /// tensor path is to report an error).
+    fn host_fine_descriptors(
+        &self,
+        features: &Tensor,
+        geometry: Option<&AnchorGeometry<'_>>,
+        pixels: &[Vec<i64>],
+        head: &nn::Linear,
+    ) -> Result<Option<Vec<Tensor>>> {
+        let attention = &self.attention;
+        let device = self.device();
+        // An op's result tracks a gradient unless gradients are off or nothing needs one (a
+        // view of a variable reports its own flag even then: multiply).
+        let tracked =
+            |t: &Tensor| t.numel() > 0 && (t.flatten(0, -1).narrow(0, 0, 1) * 1.0).requires_grad();
+        if device != tch::Device::Cpu
+            || features.device() != tch::Device::Cpu
+            || tracked(features)
+            || tracked(&attention.query.ws)
+        {
+            return Ok(None);
+        }
+        let size = Self::feature_shape(features)?;
+        let (n, c, h, w) = (size[0], size[1], size[2], size[3]);
+        let embedding = match (
+            attention.uses_distance_embedding(),
+            geometry,
+            &attention.distance,
+        ) {
+            (false, _, _) => None,
+            (true, Some(g), Some(_)) => match self.host_geometry(g, n, 2 * h, 2 * w)? {
+                Some(inputs) => Some(inputs),
+                None => return Ok(None),
+            },
+            _ => return Ok(None),
+        };
+        let read =
+            |t: &Tensor| Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view([-1]));
+        let transposed = |parts: &[&Tensor]| read(&Tensor::cat(parts, 0).transpose(0, 1));
+        let (Ok(rows), Ok(key_value), Ok(query_head), Ok(head_t)) = (
+            read(
+                &features
+                    .to_kind(Kind::Float)
+                    .view([n, c, h * w])
+                    .permute([0, 2, 1]),
+            ),
+            transposed(&[&attention.key.ws, &attention.value.ws]),
+            transposed(&[&attention.query.ws, &head.ws]),
+            transposed(&[&head.ws]),
+        ) else {
+            return Ok(None);
+        };
+        let distance = match (&embedding, &attention.distance) {
+            (Some(_), Some(w_r)) => match transposed(&[&w_r.ws]) {
+                Ok(w) => Some(w),
+                Err(_) => return Ok(None),
+            },
+            _ => None,
+        };
+        let [frames, c, h, w] = [n, c, h, w].map(|v| usize::try_from(v).unwrap_or(0));
+        let d = usize::try_from(head.ws.size()[0]).unwrap_or(0);
+        let weights = FineWeights {
+            key_value,
+            query_head,
+            head: head_t,
+            distance,
+            channels: c,
+            descriptor: d,
+            embedding: usize::try_from(self.config.attention.embedding_dim).unwrap_or(0),
+            residual: attention.config.residual,
+        };
+        let length = 4 * h * w;
+        let frame_geometry = |i: usize| -> Option<FrameEmbedding<'_>> {
+            let g = embedding.as_ref()?;
+            let anchors = g.anchor_valid.len() / frames.max(1);
+            Some(FrameEmbedding {
+                points: g.points.get(i * 3 * length..(i + 1) * 3 * length)?,
+                point_valid: g.point_valid.get(i * length..(i + 1) * length)?,
+                anchors: g.anchors.get(i * 3 * anchors..(i + 1) * 3 * anchors)?,
+                anchor_valid: g.anchor_valid.get(i * anchors..(i + 1) * anchors)?,
+                sigma: g.sigma,
+            })
+        };
+        let cells = h * w;
+        let mut jobs = Vec::with_capacity(frames);
+        for (i, pixels) in pixels.iter().enumerate().take(frames) {
+            let embedding = frame_geometry(i);
+            if embedding.is_none() != weights.distance.is_none() {
+                return Ok(None);
+            }
+            jobs.push(FrameFine {
+                rows: rows.get(i * cells * c..(i + 1) * cells * c).unwrap_or(&[]),
+                embedding,
+                pixels,
+            });
+        }
+        let Some(out) = fine_descriptors(&jobs, &weights, h, w) else {
+            return Ok(None);
+        };
+        Ok(Some(
+            out.iter()
+                .map(|v| Tensor::from_slice(v).view([-1, d as i64]))
+                .collect(),
+        ))
+    }
+
+    /// The validated geometry of the distance embedding on the `big_h x big_w` grid of `n`
+    /// frames as host values ([`HostGeometry`]); `None` where the host cannot read it.
+    fn host_geometry(
+        &self,
+        geometry: &AnchorGeometry<'_>,
+        n: i64,
+        big_h: i64,
+        big_w: i64,
+    ) -> Result<Option<HostGeometry>> {
+        let flat = geometry.flatten(n, big_h, big_w, self.device())?;
+        let read =
+            |t: &Tensor| Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view([-1]));
+        // Channel-major [N, 3, P]: the layout `AnchorGeometry::flatten` permuted from.
+        let points = read(&flat.points.permute([0, 2, 1]));
+        let (Ok(points), Ok(point_valid), Ok(anchors), Ok(anchor_valid)) = (
+            points,
+            read(&flat.point_valid),
+            read(&flat.anchors),
+            read(&flat.anchor_valid),
+        ) else {
+            return Ok(None);
+        };
+        let sigma = self
+            .scalars()
+            .sigma_d()
+            .to_kind(Kind::Float)
+            .double_value(&[]) as f32;
+        Ok(Some(HostGeometry {
+            points,
+            point_valid,
+            anchors,
+            anchor_valid,
+            sigma,
+        }))
+    }
+
+    /// Checks `features` and `pixels` of [`Self::refine_at`]; returns `[N, C, h, w, L]`
+    /// with `L = 4 h w` pixels of the upsampled map.
+    fn check_pixels(features: &Tensor, pixels: &[Vec<i64>]) -> Result<[i64; 5]> {
         let size = Self::feature_shape(features)?;
         let (n, c, h, w) = (size[0], size[1], size[2], size[3]);
         let (big_h, big_w) = (2 * h, 2 * w);
@@ -206,11 +500,22 @@ impl FeatureNetwork {
                 });
             }
         }
+        Ok([n, c, h, w, length])
+    }
+
+    /// The key side of the linear attention over every pixel of each frame
+    /// ([`LinearKeys`]).
+    fn linear_keys(
+        &self,
+        features: &Tensor,
+        geometry: Option<&AnchorGeometry<'_>>,
+    ) -> Result<LinearKeys> {
+        let size = Self::feature_shape(features)?;
+        let (n, c, h, w) = (size[0], size[1], size[2], size[3]);
+        let (big_h, big_w) = (2 * h, 2 * w);
+        let length = big_h * big_w;
         let device = self.device();
         let attention = &self.attention;
-        if self.config.attention.mode.uses_softmax(length as usize) {
-            return self.softmax_rows_at(features, geometry, pixels);
-        }
         let flat = match geometry.filter(|_| attention.uses_distance_embedding()) {
             Some(g) => Some(g.flatten(n, big_h, big_w, device)?),
             None => None,
@@ -263,28 +568,13 @@ impl FeatureNetwork {
             .view([n, h * w, c])
             .transpose(1, 2)
             .matmul(&values_low);
-        let mut out = Vec::with_capacity(pixels.len());
-        for (frame, list) in pixels.iter().enumerate() {
-            let i = frame as i64;
-            let x = upsampled_rows(&rows.get(i), h, w, list);
-            let q = attention.query.forward(&x);
-            let q = match &distance_term {
-                Some(rw) => {
-                    let index = Tensor::from_slice(list).to_device(device);
-                    q + rw.get(i).index_select(0, &index)
-                }
-                None => q,
-            };
-            let phi_q = q.elu() + 1.0;
-            let normaliser = phi_q.matmul(&k_sum.get(i).transpose(0, 1));
-            let attended = phi_q.matmul(&kv.get(i)) / normaliser.clamp_min(1e-12);
-            out.push(if attention.config.residual {
-                x + attended
-            } else {
-                attended
-            });
-        }
-        Ok(out)
+        Ok(LinearKeys {
+            shape: [n, c, h, w],
+            rows,
+            distance_term,
+            k_sum,
+            kv,
+        })
     }
 
     /// [`Self::refine_at`] with the exact softmax: queries at the chosen pixels only, keys
@@ -520,6 +810,69 @@ mod tests {
                 let d_sparse = net.fine_row_descriptors(&sparse[frame]).unwrap();
                 let d_full = gathered(&net.fine_descriptors(&full).unwrap(), frame as i64, list);
                 assert!(max_abs_diff(&d_sparse, &d_full) < 1e-4);
+            }
+        }
+    }
+
+    #[test]
+    fn fused_descriptors_equal_the_head_of_the_refined_rows() {
+        let mut config = NetworkConfig::default();
+        config.attention.mode = AttentionMode::Linear;
+        for (distance_embedding, residual, head) in [
+            (true, true, true),
+            (false, true, true),
+            (true, false, true),
+            (true, true, false),
+        ] {
+            config.attention.distance_embedding = distance_embedding;
+            config.attention.residual = residual;
+            config.projection.enabled = head;
+            config.projection.dim = 96;
+            let net = FeatureNetwork::with_seed(&config, Device::Cpu, 8).unwrap();
+            let (n, h, w) = (2, 6, 9);
+            let features = Tensor::randn([n, FEATURE_CHANNELS, h, w], (Kind::Float, Device::Cpu));
+            let (points, valid, anchors) = geometry_tensors(n, h, w, 4);
+            let geometry = AnchorGeometry {
+                points: &points,
+                point_valid: Some(&valid),
+                anchors: &anchors,
+                anchor_valid: None,
+            };
+            let geometry = distance_embedding.then_some(&geometry);
+            // Frame 0 reads fewer pixels than the map has cells (projections at the pixels),
+            // frame 1 more (projections at 1/4 resolution, then upsampled).
+            let few = vec![0, 2 * w - 1, (2 * h - 1) * 2 * w, 4 * h * w - 1, 37, 37];
+            let many: Vec<i64> = (0..4 * h * w).chain([5, 5]).collect();
+            let pixels = vec![few, many];
+            // Without a gradient on the CPU the fused descriptors come from the host; with
+            // one, from tensors.
+            if let Some(head) = net.fine_head.as_ref() {
+                let host =
+                    tch::no_grad(|| net.host_fine_descriptors(&features, geometry, &pixels, head));
+                assert!(host.unwrap().is_some());
+                let tracked = net.host_fine_descriptors(&features, geometry, &pixels, head);
+                assert!(tracked.unwrap().is_none());
+            }
+            for tracked in [false, true] {
+                let run = |f: &dyn Fn() -> Vec<Tensor>| {
+                    if tracked { f() } else { tch::no_grad(f) }
+                };
+                let fused = run(&|| {
+                    net.fine_descriptors_at(&features, geometry, &pixels)
+                        .unwrap()
+                });
+                let rows = run(&|| net.refine_at(&features, geometry, &pixels).unwrap());
+                for (frame, (fused, rows)) in fused.iter().zip(&rows).enumerate() {
+                    let expected = net.fine_row_descriptors(rows).unwrap();
+                    assert_eq!(fused.size(), expected.size());
+                    let error = max_abs_diff(&fused.detach(), &expected.detach());
+                    let scale = expected.abs().max().double_value(&[]);
+                    assert!(
+                        error < 1e-5 * scale.max(1.0),
+                        "DE {distance_embedding}, residual {residual}, head {head}, \
+                         frame {frame}: {error} at {scale}"
+                    );
+                }
             }
         }
     }

@@ -63,7 +63,7 @@ pub mod backward;
 pub mod batch;
 pub mod fast;
 pub mod reference;
-mod scalar;
+pub(crate) mod scalar;
 
 pub use backward::{
     BackwardOptions, BackwardSolver, PlanGradient, SinkhornGradient, sinkhorn_backward,

@@ -24,7 +24,7 @@ use faer::traits::pulp;
 macro_rules! simd_kernel {
     (
         $(#[$meta:meta])*
-        fn $name:ident<$t:ident: SinkhornScalar>($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty
+        $vis:vis fn $name:ident<$t:ident: SinkhornScalar>($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty
         $body:block
     ) => {
         $(#[$meta])*
@@ -32,7 +32,7 @@ macro_rules! simd_kernel {
         // The one unsafe call of the crate: a `#[target_feature]` function called after
         // detecting its features.
         #[allow(unsafe_code)]
-        fn $name<$t: SinkhornScalar>($($arg: $ty),*) -> $ret {
+        $vis fn $name<$t: SinkhornScalar>($($arg: $ty),*) -> $ret {
             #[inline(always)]
             #[allow(clippy::too_many_arguments, clippy::unused_unit)]
             fn body<$t: SinkhornScalar>($($arg: $ty),*) -> $ret $body

@@ -2,11 +2,11 @@
 //! embedding, computed only at the pixels the windows read, and the soft-argmax of every
 //! coarse match in its window.
 
-use anchorreg_matching::refine::{RefineProblem, soft_argmax};
+use anchorreg_matching::refine::{RefineProblem, soft_argmax, window_correlations};
 use anchorreg_network::{AnchorGeometry, FeatureNetwork};
 use anchorreg_rgbd::RgbdFrame;
 use anchorreg_rgbd::preprocess::center_square;
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 use super::{Correspondence, Registrar};
 use crate::RegisterError;
@@ -26,9 +26,16 @@ pub(super) struct WindowSelection {
     valid: Vec<bool>,
 }
 
-fn host(t: &Tensor) -> Result<Vec<f64>, RegisterError> {
-    Vec::<f64>::try_from(t.detach().to_kind(Kind::Double).contiguous().view([-1]))
-        .map_err(RegisterError::torch("tensor to host"))
+/// The fine descriptors a registration's windows read ([`Registrar::sparse_descriptors`]).
+struct SparseDescriptors {
+    /// `[M, D]` row-major: one per kept match, at its centre pixel in frame `i`.
+    centres: Vec<f32>,
+    /// `[U, D]` row-major: the distinct window pixels of frame `j`.
+    targets: Vec<f32>,
+    /// `D`.
+    channels: usize,
+    /// The row of `targets` of every window entry (`M * w^2`).
+    window_rows: Vec<usize>,
 }
 
 /// Maps a pixel of the preprocessed `size x size` grid of side `grid` back to the
@@ -110,9 +117,9 @@ impl Registrar {
     }
 
     /// Fine descriptors `[P, D]` at the centre pixels of frame `i` and `[U, D]` at the
-    /// distinct window pixels of frame `j` only ([`FeatureNetwork::refine_at`]: the same
-    /// values as the rows of [`Self::fine_descriptors`]); `window_rows` maps every window
-    /// entry to its row.
+    /// distinct window pixels of frame `j` only ([`FeatureNetwork::fine_descriptors_at`]:
+    /// the same values as the rows of [`Self::fine_descriptors`]), both as host `f32` rows;
+    /// `window_rows` maps every window entry to its row.
     fn sparse_descriptors(
         &self,
         net: &FeatureNetwork,
@@ -120,17 +127,17 @@ impl Registrar {
         features: &Tensor,
         matches: &[(usize, usize, f64)],
         windows: &WindowSelection,
-    ) -> Result<(Tensor, Tensor, Vec<i64>), RegisterError> {
+    ) -> Result<SparseDescriptors, RegisterError> {
         let length = prepared.half[1].width * prepared.half[1].height;
-        let mut row_of = vec![-1i64; length];
+        let mut row_of = vec![usize::MAX; length];
         let mut distinct = Vec::new();
-        let window_rows: Vec<i64> = windows
+        let window_rows: Vec<usize> = windows
             .window_index
             .iter()
             .map(|&p| {
                 let slot = &mut row_of[p as usize];
-                if *slot < 0 {
-                    *slot = distinct.len() as i64;
+                if *slot == usize::MAX {
+                    *slot = distinct.len();
                     distinct.push(p);
                 }
                 *slot
@@ -138,14 +145,22 @@ impl Registrar {
             .collect();
         let anchors = self.embedding_anchors(prepared, matches);
         let geometry = self.embedding_geometry(net, prepared, &anchors);
-        let rows = net.refine_at(
+        let descriptors = net.fine_descriptors_at(
             features,
             geometry.as_ref(),
             &[windows.kept.iter().map(|k| k.2 as i64).collect(), distinct],
         )?;
-        let centres = net.fine_row_descriptors(&rows[0])?;
-        let targets = net.fine_row_descriptors(&rows[1])?;
-        Ok((centres, targets, window_rows))
+        let channels = descriptors[0].size()[1];
+        let rows = |t: &Tensor| {
+            Vec::<f32>::try_from(t.to_device(tch::Device::Cpu).contiguous().view([-1]))
+                .map_err(RegisterError::torch("fine descriptors to host"))
+        };
+        Ok(SparseDescriptors {
+            centres: rows(&descriptors[0])?,
+            targets: rows(&descriptors[1])?,
+            channels: usize::try_from(channels).unwrap_or(0),
+            window_rows,
+        })
     }
 
     /// The windows of the matches whose centre has depth and whose window holds a pixel
@@ -224,14 +239,17 @@ impl Registrar {
             return Ok(Vec::new());
         }
         let (coords, valid) = (&selection.coords, &selection.valid);
-        // Tensor side: [M, D] centres, [M, w^2, D] windows, [M, w^2] correlations.
-        let (centres, targets, rows) =
-            self.sparse_descriptors(net, prepared, features, matches, selection)?;
-        let windows =
-            targets.index_select(0, &Tensor::from_slice(&rows).to_device(targets.device()));
-        let d = centres.size()[1];
-        let windows = windows.view([kept.len() as i64, w2 as i64, d]);
-        let correlation = host(&windows.bmm(&centres.unsqueeze(2)))?;
+        // [M, D] centres and [U, D] distinct window pixels; the M x w^2 correlations are
+        // one dot product each, without gathering the M x w^2 x D windows.
+        let descriptors = self.sparse_descriptors(net, prepared, features, matches, selection)?;
+        let correlation = window_correlations(
+            &descriptors.centres,
+            &descriptors.targets,
+            &descriptors.window_rows,
+            descriptors.channels,
+            w2,
+        )
+        .map_err(RegisterError::matching("window correlations"))?;
         let mut out = Vec::with_capacity(kept.len());
         for (k, &(ur, vr, centre, mass)) in kept.iter().enumerate() {
             let window = k * w2..(k + 1) * w2;

@@ -1,0 +1,504 @@
+//! The test-time fine descriptors on the host
+//! ([`crate::FeatureNetwork::fine_descriptors_at`] without a gradient, on the CPU, with
+//! linear attention and a fine head): every step of the sparse linear attention of
+//! [`crate::sparse`] and the head, per frame in one job, with faer's products in place of
+//! about forty libtorch passes over `[P, C]` and `[L, C]` tensors.
+//!
+//! Per frame, with `f` the `h x w` features as rows, `B` the 2x bilinear upsampling, `r_p`
+//! the distance embedding ([`crate::embedding`]) and the bias-free projections `W_*`
+//! (`[out, in]`):
+//!
+//! ```text
+//! K_low = f W_K^T,  V_low = f W_V^T,  R = r W_R^T                      (L x C)
+//! k_sum, Phi_low = the key sums of K = B K_low + R      (crate::key_sums)
+//! M = [ (Phi_low^T V_low) W_H^T | k_sum^T ]                           (C x (D + 1))
+//! [q_p | h_p] = B (f [W_Q; W_H]^T) at p,   q_p += R_p
+//! [n_p | s_p] = (elu(q_p) + 1) M
+//! z_p = h_p + n_p / max(s_p, 1e-12),   descriptor_p = z_p / |z_p|
+//! ```
+//!
+//! (`h_p` only with the residual). The projection `f [W_Q; W_H]^T` runs on the `h w` cells
+//! where the frame reads more pixels than that, on the gathered pixels otherwise. The two
+//! frames of a pair run on their own cores. Equal to the tensor path up to `f32` rounding.
+
+use anchorreg_matching::sinkhorn::SinkhornScalar;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+use rayon::prelude::*;
+
+use crate::embedding::frame_mean_distance;
+use crate::key_sums::{bilinear_taps, frame_key_sums, source_taps};
+
+/// The projections of the attention and the fine head as host matrices, each transposed
+/// to `[in, out]` row-major so that rows of features multiply them directly.
+pub(crate) struct FineWeights {
+    /// `[C, 2C]`: `[W_K; W_V]^T`.
+    pub key_value: Vec<f32>,
+    /// `[C, C + D]`: `[W_Q; W_H]^T`.
+    pub query_head: Vec<f32>,
+    /// `[C, D]`: `W_H^T`.
+    pub head: Vec<f32>,
+    /// `[E, C]`: `W_R^T`, where the distance embedding is on.
+    pub distance: Option<Vec<f32>>,
+    /// Channels `C` of the features.
+    pub channels: usize,
+    /// Channels `D` of the descriptors.
+    pub descriptor: usize,
+    /// Length `E` of the sinusoidal embedding (even).
+    pub embedding: usize,
+    /// Whether `z = x + A(x)`.
+    pub residual: bool,
+}
+
+/// One frame's inputs: the features as rows, the geometry of its distance embedding and
+/// the pixels whose descriptors are read.
+pub(crate) struct FrameFine<'a> {
+    /// `[h * w, C]` row-major.
+    pub rows: &'a [f32],
+    /// The embedding's geometry on the `2h x 2w` grid; `None` without the embedding.
+    pub embedding: Option<FrameEmbedding<'a>>,
+    /// Flat pixels of the `2h x 2w` map (checked by the caller).
+    pub pixels: &'a [i64],
+}
+
+/// One frame's points and anchors ([`crate::embedding::AnchorGeometry`], validated).
+pub(crate) struct FrameEmbedding<'a> {
+    /// `[3, L]` channel-major (0 where `point_valid` is).
+    pub points: &'a [f32],
+    /// `[L]`, 0/1.
+    pub point_valid: &'a [f32],
+    /// `[K, 3]`.
+    pub anchors: &'a [f32],
+    /// `[K]`, 0/1.
+    pub anchor_valid: &'a [f32],
+    /// `sigma_d`.
+    pub sigma: f32,
+}
+
+/// The `[P_i, D]` row-major descriptors of every frame of an `h x w` feature map: the key
+/// side of each frame on its own core, then each frame's pixels split between the cores.
+/// `None` where a slice does not fit the sizes (the caller then takes the tensor path).
+pub(crate) fn fine_descriptors(
+    frames: &[FrameFine<'_>],
+    weights: &FineWeights,
+    h: usize,
+    w: usize,
+) -> Option<Vec<Vec<f32>>> {
+    let (c, d, e) = (weights.channels, weights.descriptor, weights.embedding);
+    let (cells, length) = (h * w, 4 * h * w);
+    let weights_fit = weights.key_value.len() == c * 2 * c
+        && weights.query_head.len() == c * (c + d)
+        && weights.head.len() == c * d
+        && weights.distance.as_ref().is_none_or(|r| r.len() == e * c)
+        && e.is_multiple_of(2);
+    let frame_fits = |f: &FrameFine<'_>| {
+        f.rows.len() == cells * c
+            && f.pixels.iter().all(|&p| p >= 0 && (p as usize) < length)
+            && match (&f.embedding, &weights.distance) {
+                (Some(g), Some(_)) => {
+                    g.points.len() == 3 * length
+                        && g.point_valid.len() == length
+                        && g.anchors.len() == 3 * g.anchor_valid.len()
+                }
+                (None, None) => true,
+                _ => false,
+            }
+    };
+    if cells == 0 || c == 0 || d == 0 || !weights_fit || !frames.iter().all(frame_fits) {
+        return None;
+    }
+    let keys: Vec<FrameAttention> = frames
+        .par_iter()
+        .map(|f| frame_attention(f, weights, h, w))
+        .collect();
+    let threads = rayon::current_num_threads().max(1);
+    let width = c + d;
+    Some(
+        frames
+            .iter()
+            .zip(&keys)
+            .map(|(frame, keys)| {
+                // [q | h] from `f [W_Q; W_H]^T` on the cells (then upsampled) where the
+                // frame reads more pixels than it has cells, from the upsampled rows
+                // otherwise: whichever multiplies fewer rows.
+                let projected_low = (frame.pixels.len() > cells).then(|| {
+                    let mut low = vec![0.0f32; cells * width];
+                    let block = cells.div_ceil(threads).max(1);
+                    low.par_chunks_mut(block * width)
+                        .zip(frame.rows.par_chunks(block * c))
+                        .for_each(|(low, rows)| {
+                            product(rows, &weights.query_head, rows.len() / c, c, width, low);
+                        });
+                    low
+                });
+                let count = frame.pixels.len();
+                let mut out = vec![0.0f32; count * d];
+                let chunk = count.div_ceil(threads).max(1);
+                out.par_chunks_mut(chunk * d)
+                    .zip(frame.pixels.par_chunks(chunk))
+                    .for_each(|(out, pixels)| {
+                        let source = match &projected_low {
+                            Some(low) => Projection::Cells(low),
+                            None => Projection::Rows(frame.rows),
+                        };
+                        pixel_descriptors(keys, weights, source, pixels, [h, w], out);
+                    });
+                out
+            })
+            .collect(),
+    )
+}
+
+/// What the pixels of a frame read: `R = r W_R^T` at every pixel and
+/// `M = [KV W_H^T | k_sum^T]`.
+struct FrameAttention {
+    distance: Option<Vec<f32>>,
+    m: Vec<f32>,
+}
+
+/// Where a run of pixels takes `[q | h]` from: the projections on the cells
+/// (`[h * w, C + D]`, upsampled), or the features on the cells (`[h * w, C]`, upsampled,
+/// then projected).
+enum Projection<'a> {
+    Cells(&'a [f32]),
+    Rows(&'a [f32]),
+}
+
+/// `out = a b` for row-major `a` (`m x k`) and `b` (`k x n`), one thread.
+fn product(a: &[f32], b: &[f32], m: usize, k: usize, n: usize, out: &mut [f32]) {
+    matmul(
+        MatMut::from_row_major_slice_mut(out, m, n),
+        Accum::Replace,
+        MatRef::from_row_major_slice(a, m, k),
+        MatRef::from_row_major_slice(b, k, n),
+        1.0f32,
+        Par::Seq,
+    );
+}
+
+fn frame_attention(
+    frame: &FrameFine<'_>,
+    weights: &FineWeights,
+    h: usize,
+    w: usize,
+) -> FrameAttention {
+    let (c, d) = (weights.channels, weights.descriptor);
+    let (cells, length) = (h * w, 4 * h * w);
+    // Keys and values at 1/4 resolution, interleaved per cell: [K_low | V_low].
+    let mut key_value = vec![0.0f32; cells * 2 * c];
+    product(
+        frame.rows,
+        &weights.key_value,
+        cells,
+        c,
+        2 * c,
+        &mut key_value,
+    );
+    let (mut keys_low, mut values_low) = (vec![0.0f32; cells * c], vec![0.0f32; cells * c]);
+    for ((kv, k), v) in key_value
+        .chunks_exact(2 * c)
+        .zip(keys_low.chunks_exact_mut(c))
+        .zip(values_low.chunks_exact_mut(c))
+    {
+        k.copy_from_slice(&kv[..c]);
+        v.copy_from_slice(&kv[c..]);
+    }
+    drop(key_value);
+    // R = r W_R^T at every pixel, r from rho_p / sigma_d.
+    let distance = match (&frame.embedding, &weights.distance) {
+        (Some(g), Some(w_r)) => {
+            let mut scaled = vec![0.0f32; length];
+            frame_mean_distance(g.points, g.anchors, g.anchor_valid, &mut scaled);
+            for r in scaled.iter_mut() {
+                *r /= g.sigma;
+            }
+            let has_anchor = g.anchor_valid.iter().any(|v| *v > 0.5);
+            let keep: Vec<f32> = g
+                .point_valid
+                .iter()
+                .map(|v| if has_anchor { *v } else { 0.0 })
+                .collect();
+            let e = weights.embedding;
+            let mut encoding = vec![0.0f32; length * e];
+            sinusoidal_rows(&scaled, &keep, &mut encoding, e);
+            let mut r = vec![0.0f32; length * c];
+            product(&encoding, w_r, length, e, c, &mut r);
+            Some(r)
+        }
+        _ => None,
+    };
+    let mut phi_low = vec![0.0f32; cells * c];
+    let mut k_sum = vec![0.0f32; c];
+    frame_key_sums(
+        &keys_low,
+        distance.as_deref(),
+        &mut phi_low,
+        &mut k_sum,
+        h,
+        w,
+        c,
+    );
+    drop(keys_low);
+    // KV = Phi_low^T V_low (C x C), then M = [KV W_H^T | k_sum^T].
+    let mut kv = vec![0.0f32; c * c];
+    matmul(
+        MatMut::from_row_major_slice_mut(&mut kv, c, c),
+        Accum::Replace,
+        MatRef::from_row_major_slice(&phi_low, cells, c).transpose(),
+        MatRef::from_row_major_slice(&values_low, cells, c),
+        1.0f32,
+        Par::Seq,
+    );
+    let mut m = vec![0.0f32; c * (d + 1)];
+    matmul(
+        MatMut::from_row_major_slice_mut(&mut m, c, d + 1).subcols_mut(0, d),
+        Accum::Replace,
+        MatRef::from_row_major_slice(&kv, c, c),
+        MatRef::from_row_major_slice(&weights.head, c, d),
+        1.0f32,
+        Par::Seq,
+    );
+    for (row, s) in m.chunks_exact_mut(d + 1).zip(&k_sum) {
+        row[d] = *s;
+    }
+    FrameAttention { distance, m }
+}
+
+/// The descriptors of a run of a frame's `pixels` (`out` their `[P, D]` rows) on an
+/// `h x w` map.
+fn pixel_descriptors(
+    keys: &FrameAttention,
+    weights: &FineWeights,
+    source: Projection<'_>,
+    pixels: &[i64],
+    [h, w]: [usize; 2],
+    out: &mut [f32],
+) {
+    let (c, d) = (weights.channels, weights.descriptor);
+    let width = c + d;
+    let mut query_head = vec![0.0f32; pixels.len() * width];
+    match source {
+        Projection::Cells(low) => upsampled_rows(low, h, w, width, pixels, &mut query_head),
+        Projection::Rows(rows) => {
+            let mut x = vec![0.0f32; pixels.len() * c];
+            upsampled_rows(rows, h, w, c, pixels, &mut x);
+            product(
+                &x,
+                &weights.query_head,
+                pixels.len(),
+                c,
+                width,
+                &mut query_head,
+            );
+        }
+    }
+    // phi(q) = elu(q + R_p) + 1, then [n | s] = phi(q) M.
+    let mut phi = vec![0.0f32; pixels.len() * c];
+    feature_map(
+        &query_head,
+        keys.distance.as_deref(),
+        pixels,
+        c,
+        width,
+        &mut phi,
+    );
+    let mut attended = vec![0.0f32; pixels.len() * (d + 1)];
+    product(&phi, &keys.m, pixels.len(), c, d + 1, &mut attended);
+    let residual = weights.residual.then_some(&query_head[..]);
+    normalised_rows(&attended, residual, c, d, out);
+}
+
+/// Rows `[P, n]` of the upsampled map `B g` at `pixels` from `g` as `[h * w, n]` rows.
+fn upsampled_rows(g: &[f32], h: usize, w: usize, n: usize, pixels: &[i64], out: &mut [f32]) {
+    for (&p, row) in pixels.iter().zip(out.chunks_exact_mut(n)) {
+        let p = p as usize;
+        let taps = bilinear_taps(source_taps(p / (2 * w), h), source_taps(p % (2 * w), w), w);
+        axpy_taps(g, &taps, n, row);
+    }
+}
+
+anchorreg_matching::simd_kernel! {
+    /// `row = sum_t weight_t g[cell_t]` over four taps (generic over the precision only so
+    /// that the SIMD dispatch applies; called in `f32`).
+    fn axpy_taps<T: SinkhornScalar>(g: &[T], taps: &[(usize, f32); 4], n: usize, row: &mut [T]) -> () {
+        row.fill(T::ZERO);
+        for &(cell, weight) in taps {
+            let weight = T::from_f64(f64::from(weight));
+            for (o, x) in row.iter_mut().zip(&g[cell * n..][..n]) {
+                *o += weight * *x;
+            }
+        }
+    }
+}
+
+anchorreg_matching::simd_kernel! {
+    /// `phi_p = elu(q_p + R_p) + 1` for the query part (first `c` of `width` channels) of
+    /// every pixel's row.
+    fn feature_map<T: SinkhornScalar>(
+        query_head: &[T],
+        distance: Option<&[T]>,
+        pixels: &[i64],
+        c: usize,
+        width: usize,
+        phi: &mut [T],
+    ) -> () {
+        for ((row, &p), out) in query_head
+            .chunks_exact(width)
+            .zip(pixels)
+            .zip(phi.chunks_exact_mut(c))
+        {
+            out.copy_from_slice(&row[..c]);
+            if let Some(r) = distance {
+                for (o, x) in out.iter_mut().zip(&r[p as usize * c..][..c]) {
+                    *o += *x;
+                }
+            }
+        }
+        // elu(x) + 1 = x + 1 above zero, e^x below.
+        let mut negative: Vec<T> = phi
+            .iter()
+            .map(|x| if *x < T::ZERO { *x } else { T::ZERO })
+            .collect();
+        T::exp_in_place(&mut negative);
+        for (x, n) in phi.iter_mut().zip(&negative) {
+            *x = if *x > T::ZERO { *x + T::ONE } else { *n };
+        }
+    }
+}
+
+anchorreg_matching::simd_kernel! {
+    /// `z_p = h_p + n_p / max(s_p, 1e-12)` (`h_p` the head part of `query_head`'s row,
+    /// where the residual is on), then `z_p / max(|z_p|, 1e-6)`.
+    fn normalised_rows<T: SinkhornScalar>(
+        attended: &[T],
+        query_head: Option<&[T]>,
+        c: usize,
+        d: usize,
+        out: &mut [T],
+    ) -> () {
+        let floor = T::from_f64(1e-12);
+        for (p, (row, z)) in attended.chunks_exact(d + 1).zip(out.chunks_exact_mut(d)).enumerate() {
+            let scale = T::ONE / row[d].max(floor);
+            for (o, n) in z.iter_mut().zip(&row[..d]) {
+                *o = *n * scale;
+            }
+            if let Some(qh) = query_head {
+                for (o, x) in z.iter_mut().zip(&qh[p * (c + d) + c..][..d]) {
+                    *o += *x;
+                }
+            }
+            let mut square = T::ZERO;
+            for x in z.iter() {
+                square += *x * *x;
+            }
+            let inverse = T::from_f64(1.0 / square.to_f64().max(1e-12).sqrt());
+            for x in z.iter_mut() {
+                *x = *x * inverse;
+            }
+        }
+    }
+}
+
+anchorreg_matching::simd_kernel! {
+    /// The sinusoidal encoding ([`crate::embedding::sinusoidal_encoding`]) of `scaled`
+    /// weighted by `keep`: `[L, e]` rows, sine and cosine of `scaled * omega_i` interleaved,
+    /// `omega_i = 10000^(-2i/e)`.
+    fn sinusoidal_rows<T: SinkhornScalar>(scaled: &[T], keep: &[T], out: &mut [T], e: usize) -> () {
+        let half = e / 2;
+        // The frequencies as libtorch's `exp(i * (-2 ln 10000 / e))` forms them in f32.
+        let step = (-2.0 * 10000f64.ln() / e as f64) as f32;
+        let omega: Vec<f64> = (0..half)
+            .map(|i| f64::from((i as f32 * step).exp()))
+            .collect();
+        let mut angles = vec![0.0f64; half];
+        let mut sines = vec![0.0f64; half];
+        let mut cosines = vec![0.0f64; half];
+        for ((x, k), row) in scaled.iter().zip(keep).zip(out.chunks_exact_mut(e)) {
+            // The angle is formed in f32 as the tensor path forms it.
+            let x = x.to_f64() as f32;
+            for (a, o) in angles.iter_mut().zip(&omega) {
+                *a = f64::from(x * *o as f32);
+            }
+            sin_cos(&angles, &mut sines, &mut cosines);
+            let k = k.to_f64();
+            for (pair, (s, co)) in row.chunks_exact_mut(2).zip(sines.iter().zip(&cosines)) {
+                pair[0] = T::from_f64(s * k);
+                pair[1] = T::from_f64(co * k);
+            }
+        }
+    }
+}
+
+/// `sin` and `cos` of every angle, branch-free so that it vectorizes: `x = j pi/2 + r` with
+/// `j` rounded to the nearest integer (Cody-Waite in two parts, exact for `|j| < 2^20`),
+/// Taylor polynomials on `|r| <= pi/4` (truncation below `1e-11`), the quadrant `j mod 4`
+/// choosing and signing them. Angles beyond `2^20` take the standard library's.
+#[inline(always)]
+pub(crate) fn sin_cos(angles: &[f64], sines: &mut [f64], cosines: &mut [f64]) {
+    const TWO_OVER_PI: f64 = std::f64::consts::FRAC_2_PI;
+    // pi/2 = PIO2_HI + PIO2_LO with PIO2_HI's low 33 bits zero: j * PIO2_HI is exact.
+    const PIO2_HI: f64 = 1.570_796_326_734_125_6;
+    const PIO2_LO: f64 = 6.077_100_506_506_192e-11;
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    const LIMIT: f64 = 1_048_576.0;
+    for ((x, s), c) in angles.iter().zip(sines.iter_mut()).zip(cosines.iter_mut()) {
+        let x = *x;
+        let j = (x * TWO_OVER_PI + SHIFT) - SHIFT;
+        let r = (x - j * PIO2_HI) - j * PIO2_LO;
+        let r2 = r * r;
+        let sin_r = r
+            * (1.0
+                + r2 * (-1.0 / 6.0
+                    + r2 * (1.0 / 120.0
+                        + r2 * (-1.0 / 5_040.0
+                            + r2 * (1.0 / 362_880.0 + r2 * (-1.0 / 39_916_800.0))))));
+        let cos_r = 1.0
+            + r2 * (-0.5
+                + r2 * (1.0 / 24.0
+                    + r2 * (-1.0 / 720.0
+                        + r2 * (1.0 / 40_320.0
+                            + r2 * (-1.0 / 3_628_800.0 + r2 * (1.0 / 479_001_600.0))))));
+        // quadrant = j mod 4 in 0..4, as a float.
+        let quadrant = j - 4.0 * (j * 0.25).floor();
+        let odd = quadrant == 1.0 || quadrant == 3.0;
+        let (sin_abs, cos_abs) = if odd { (cos_r, sin_r) } else { (sin_r, cos_r) };
+        *s = if quadrant >= 2.0 { -sin_abs } else { sin_abs };
+        *c = if quadrant == 1.0 || quadrant == 2.0 {
+            -cos_abs
+        } else {
+            cos_abs
+        };
+    }
+    for ((x, s), c) in angles.iter().zip(sines.iter_mut()).zip(cosines.iter_mut()) {
+        if x.abs() >= LIMIT || !x.is_finite() {
+            (*s, *c) = x.sin_cos();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sin_cos_equal_the_standard_library_in_every_quadrant() {
+        let mut angles: Vec<f64> = (-4000..=4000).map(|i| f64::from(i) * 0.0173).collect();
+        // Quadrant boundaries, the fallback above 2^20, zero and a NaN.
+        for k in -9..=9 {
+            let edge = f64::from(k) * std::f64::consts::FRAC_PI_4;
+            angles.extend([edge, edge + 1e-9, edge - 1e-9]);
+        }
+        angles.extend([1e7, -3.5e6, 0.0, f64::NAN, 123.456, 59.9]);
+        let (mut s, mut c) = (vec![0.0; angles.len()], vec![0.0; angles.len()]);
+        sin_cos(&angles, &mut s, &mut c);
+        for ((x, s), c) in angles.iter().zip(&s).zip(&c) {
+            if x.is_nan() {
+                assert!(s.is_nan() && c.is_nan());
+                continue;
+            }
+            let (es, ec) = x.sin_cos();
+            assert!((s - es).abs() < 1e-10, "sin {x}: {s} vs {es}");
+            assert!((c - ec).abs() < 1e-10, "cos {x}: {c} vs {ec}");
+        }
+    }
+}
