@@ -26,8 +26,74 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
+use std::cell::RefCell;
+use std::ops::{Deref, DerefMut};
+
 use crate::embedding::frame_mean_distance;
 use crate::key_sums::{bilinear_taps, frame_key_sums, source_taps};
+
+/// Buffers a thread keeps for its next calls.
+const POOL_BUFFERS: usize = 32;
+
+thread_local! {
+    /// This thread's buffers of earlier calls: a pair allocates about 12 MB at 128 x 128
+    /// input, which fresh allocations would zero (or fault in) on every call.
+    static POOL: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
+}
+
+/// `len` values from the calling thread's pool, of stale contents: every user here writes
+/// all of them before reading. Returned to the pool of the thread that drops it.
+pub(crate) struct Scratch {
+    buffer: Vec<f32>,
+    len: usize,
+}
+
+/// A [`Scratch`] of `len` values: the smallest pooled buffer that holds them, or a new one.
+fn scratch(len: usize) -> Scratch {
+    let pooled = POOL
+        .try_with(|pool| {
+            let mut pool = pool.borrow_mut();
+            let best = pool
+                .iter()
+                .enumerate()
+                .filter(|(_, b)| b.len() >= len)
+                .min_by_key(|(_, b)| b.len())
+                .map(|(i, _)| i);
+            best.map(|i| pool.swap_remove(i))
+        })
+        .ok()
+        .flatten();
+    Scratch {
+        buffer: pooled.unwrap_or_else(|| vec![0.0; len]),
+        len,
+    }
+}
+
+impl Deref for Scratch {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        &self.buffer[..self.len]
+    }
+}
+
+impl DerefMut for Scratch {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        &mut self.buffer[..self.len]
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let buffer = std::mem::take(&mut self.buffer);
+        // A thread being torn down keeps nothing.
+        let _ = POOL.try_with(|pool| {
+            let mut pool = pool.borrow_mut();
+            if pool.len() < POOL_BUFFERS {
+                pool.push(buffer);
+            }
+        });
+    }
+}
 
 /// The projections of the attention and the fine head as host matrices, each transposed
 /// to `[in, out]` row-major so that rows of features multiply them directly.
@@ -83,7 +149,7 @@ pub(crate) fn fine_descriptors(
     weights: &FineWeights,
     h: usize,
     w: usize,
-) -> Option<Vec<Vec<f32>>> {
+) -> Option<Vec<Scratch>> {
     let (c, d, e) = (weights.channels, weights.descriptor, weights.embedding);
     let (cells, length) = (h * w, 4 * h * w);
     let weights_fit = weights.key_value.len() == c * 2 * c
@@ -122,7 +188,7 @@ pub(crate) fn fine_descriptors(
                 // frame reads more pixels than it has cells, from the upsampled rows
                 // otherwise: whichever multiplies fewer rows.
                 let projected_low = (frame.pixels.len() > cells).then(|| {
-                    let mut low = vec![0.0f32; cells * width];
+                    let mut low = scratch(cells * width);
                     let block = cells.div_ceil(threads).max(1);
                     low.par_chunks_mut(block * width)
                         .zip(frame.rows.par_chunks(block * c))
@@ -132,7 +198,7 @@ pub(crate) fn fine_descriptors(
                     low
                 });
                 let count = frame.pixels.len();
-                let mut out = vec![0.0f32; count * d];
+                let mut out = scratch(count * d);
                 let chunk = count.div_ceil(threads).max(1);
                 out.par_chunks_mut(chunk * d)
                     .zip(frame.pixels.par_chunks(chunk))
@@ -152,8 +218,8 @@ pub(crate) fn fine_descriptors(
 /// What the pixels of a frame read: `R = r W_R^T` at every pixel and
 /// `M = [KV W_H^T | k_sum^T]`.
 struct FrameAttention {
-    distance: Option<Vec<f32>>,
-    m: Vec<f32>,
+    distance: Option<Scratch>,
+    m: Scratch,
 }
 
 /// Where a run of pixels takes `[q | h]` from: the projections on the cells
@@ -185,7 +251,7 @@ fn frame_attention(
     let (c, d) = (weights.channels, weights.descriptor);
     let (cells, length) = (h * w, 4 * h * w);
     // Keys and values at 1/4 resolution, interleaved per cell: [K_low | V_low].
-    let mut key_value = vec![0.0f32; cells * 2 * c];
+    let mut key_value = scratch(cells * 2 * c);
     product(
         frame.rows,
         &weights.key_value,
@@ -194,7 +260,7 @@ fn frame_attention(
         2 * c,
         &mut key_value,
     );
-    let (mut keys_low, mut values_low) = (vec![0.0f32; cells * c], vec![0.0f32; cells * c]);
+    let (mut keys_low, mut values_low) = (scratch(cells * c), scratch(cells * c));
     for ((kv, k), v) in key_value
         .chunks_exact(2 * c)
         .zip(keys_low.chunks_exact_mut(c))
@@ -207,28 +273,27 @@ fn frame_attention(
     // R = r W_R^T at every pixel, r from rho_p / sigma_d.
     let distance = match (&frame.embedding, &weights.distance) {
         (Some(g), Some(w_r)) => {
-            let mut scaled = vec![0.0f32; length];
+            let mut scaled = scratch(length);
             frame_mean_distance(g.points, g.anchors, g.anchor_valid, &mut scaled);
             for r in scaled.iter_mut() {
                 *r /= g.sigma;
             }
             let has_anchor = g.anchor_valid.iter().any(|v| *v > 0.5);
-            let keep: Vec<f32> = g
-                .point_valid
-                .iter()
-                .map(|v| if has_anchor { *v } else { 0.0 })
-                .collect();
+            let mut keep = scratch(length);
+            for (k, v) in keep.iter_mut().zip(g.point_valid) {
+                *k = if has_anchor { *v } else { 0.0 };
+            }
             let e = weights.embedding;
-            let mut encoding = vec![0.0f32; length * e];
+            let mut encoding = scratch(length * e);
             sinusoidal_rows(&scaled, &keep, &mut encoding, e);
-            let mut r = vec![0.0f32; length * c];
+            let mut r = scratch(length * c);
             product(&encoding, w_r, length, e, c, &mut r);
             Some(r)
         }
         _ => None,
     };
-    let mut phi_low = vec![0.0f32; cells * c];
-    let mut k_sum = vec![0.0f32; c];
+    let mut phi_low = scratch(cells * c);
+    let mut k_sum = scratch(c);
     frame_key_sums(
         &keys_low,
         distance.as_deref(),
@@ -240,7 +305,7 @@ fn frame_attention(
     );
     drop(keys_low);
     // KV = Phi_low^T V_low (C x C), then M = [KV W_H^T | k_sum^T].
-    let mut kv = vec![0.0f32; c * c];
+    let mut kv = scratch(c * c);
     matmul(
         MatMut::from_row_major_slice_mut(&mut kv, c, c),
         Accum::Replace,
@@ -249,7 +314,7 @@ fn frame_attention(
         1.0f32,
         Par::Seq,
     );
-    let mut m = vec![0.0f32; c * (d + 1)];
+    let mut m = scratch(c * (d + 1));
     matmul(
         MatMut::from_row_major_slice_mut(&mut m, c, d + 1).subcols_mut(0, d),
         Accum::Replace,
@@ -258,7 +323,7 @@ fn frame_attention(
         1.0f32,
         Par::Seq,
     );
-    for (row, s) in m.chunks_exact_mut(d + 1).zip(&k_sum) {
+    for (row, s) in m.chunks_exact_mut(d + 1).zip(k_sum.iter()) {
         row[d] = *s;
     }
     FrameAttention { distance, m }
@@ -276,11 +341,11 @@ fn pixel_descriptors(
 ) {
     let (c, d) = (weights.channels, weights.descriptor);
     let width = c + d;
-    let mut query_head = vec![0.0f32; pixels.len() * width];
+    let mut query_head = scratch(pixels.len() * width);
     match source {
         Projection::Cells(low) => upsampled_rows(low, h, w, width, pixels, &mut query_head),
         Projection::Rows(rows) => {
-            let mut x = vec![0.0f32; pixels.len() * c];
+            let mut x = scratch(pixels.len() * c);
             upsampled_rows(rows, h, w, c, pixels, &mut x);
             product(
                 &x,
@@ -293,7 +358,8 @@ fn pixel_descriptors(
         }
     }
     // phi(q) = elu(q + R_p) + 1, then [n | s] = phi(q) M.
-    let mut phi = vec![0.0f32; pixels.len() * c];
+    let mut phi = scratch(pixels.len() * c);
+    let mut negative = scratch(pixels.len() * c);
     feature_map(
         &query_head,
         keys.distance.as_deref(),
@@ -301,8 +367,9 @@ fn pixel_descriptors(
         c,
         width,
         &mut phi,
+        &mut negative,
     );
-    let mut attended = vec![0.0f32; pixels.len() * (d + 1)];
+    let mut attended = scratch(pixels.len() * (d + 1));
     product(&phi, &keys.m, pixels.len(), c, d + 1, &mut attended);
     let residual = weights.residual.then_some(&query_head[..]);
     normalised_rows(&attended, residual, c, d, out);
@@ -341,6 +408,7 @@ anchorreg_matching::simd_kernel! {
         c: usize,
         width: usize,
         phi: &mut [T],
+        negative: &mut [T],
     ) -> () {
         for ((row, &p), out) in query_head
             .chunks_exact(width)
@@ -355,12 +423,11 @@ anchorreg_matching::simd_kernel! {
             }
         }
         // elu(x) + 1 = x + 1 above zero, e^x below.
-        let mut negative: Vec<T> = phi
-            .iter()
-            .map(|x| if *x < T::ZERO { *x } else { T::ZERO })
-            .collect();
-        T::exp_in_place(&mut negative);
-        for (x, n) in phi.iter_mut().zip(&negative) {
+        for (n, x) in negative.iter_mut().zip(phi.iter()) {
+            *n = if *x < T::ZERO { *x } else { T::ZERO };
+        }
+        T::exp_in_place(negative);
+        for (x, n) in phi.iter_mut().zip(negative.iter()) {
             *x = if *x > T::ZERO { *x + T::ONE } else { *n };
         }
     }
