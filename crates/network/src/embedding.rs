@@ -46,16 +46,21 @@ pub(crate) struct FlatGeometry {
     pub anchor_valid: Tensor,
 }
 
+/// [`FlatGeometry`] on the host ([`AnchorGeometry::host_flatten`]): points `[N, 3, L]`
+/// channel-major, point validity `[N, L]`, anchors `[N, K, 3]`, anchor validity `[N, K]`
+/// (0/1), invalid entries zeroed.
+#[derive(Debug)]
+pub(crate) struct HostGeometry {
+    pub points: Vec<f32>,
+    pub point_valid: Vec<f32>,
+    pub anchors: Vec<f32>,
+    pub anchor_valid: Vec<f32>,
+}
+
 impl AnchorGeometry<'_> {
-    /// Checks shapes against `frames` frames of an `h x w` grid, flattens the grid and moves
-    /// everything to `device`.
-    pub(crate) fn flatten(
-        &self,
-        frames: i64,
-        h: i64,
-        w: i64,
-        device: tch::Device,
-    ) -> Result<FlatGeometry> {
+    /// Checks shapes and kinds against `frames` frames of an `h x w` grid; returns the
+    /// anchor count `K`.
+    fn check(&self, frames: i64, h: i64, w: i64) -> Result<i64> {
         ensure_shape(
             self.points,
             "points",
@@ -71,18 +76,31 @@ impl AnchorGeometry<'_> {
             }
         }
         let k = self.anchors.size()[1];
+        if let Some(v) = self.point_valid {
+            ensure_shape(v, "point_valid", &[Some(frames), Some(h), Some(w)])?;
+        }
+        if let Some(v) = self.anchor_valid {
+            ensure_shape(v, "anchor_valid", &[Some(frames), Some(k)])?;
+        }
+        Ok(k)
+    }
+
+    /// Checks shapes against `frames` frames of an `h x w` grid, flattens the grid and moves
+    /// everything to `device`.
+    pub(crate) fn flatten(
+        &self,
+        frames: i64,
+        h: i64,
+        w: i64,
+        device: tch::Device,
+    ) -> Result<FlatGeometry> {
+        let k = self.check(frames, h, w)?;
         let point_valid = match self.point_valid {
-            Some(v) => {
-                ensure_shape(v, "point_valid", &[Some(frames), Some(h), Some(w)])?;
-                v.to_device(device).to_kind(Kind::Bool)
-            }
+            Some(v) => v.to_device(device).to_kind(Kind::Bool),
             None => Tensor::ones([frames, h, w], (Kind::Bool, device)),
         };
         let anchor_valid = match self.anchor_valid {
-            Some(v) => {
-                ensure_shape(v, "anchor_valid", &[Some(frames), Some(k)])?;
-                v.to_device(device).to_kind(Kind::Bool)
-            }
+            Some(v) => v.to_device(device).to_kind(Kind::Bool),
             None => Tensor::ones([frames, k], (Kind::Bool, device)),
         };
         // Invalid entries may hold anything (NaN for missing depth): zero them, then require
@@ -105,6 +123,71 @@ impl AnchorGeometry<'_> {
             anchors,
             anchor_valid: anchor_valid.to_kind(Kind::Float),
         })
+    }
+
+    /// [`Self::flatten`] onto the host, with the same checks and errors: one read of each
+    /// tensor instead of a dozen libtorch passes (the registrar's fine stage). `None` where
+    /// a tensor cannot be read as `f32`.
+    pub(crate) fn host_flatten(&self, frames: i64, h: i64, w: i64) -> Result<Option<HostGeometry>> {
+        let k = self.check(frames, h, w)?;
+        let read = |t: &Tensor| {
+            Vec::<f32>::try_from(
+                t.to_device(tch::Device::Cpu)
+                    .to_kind(Kind::Float)
+                    .contiguous()
+                    .view([-1]),
+            )
+            .ok()
+        };
+        let ones = |len: i64| vec![1.0f32; usize::try_from(len).unwrap_or(0)];
+        let (Some(mut points), Some(mut anchors)) = (read(self.points), read(self.anchors)) else {
+            return Ok(None);
+        };
+        let point_valid = match self.point_valid {
+            Some(v) => read(v),
+            None => Some(ones(frames * h * w)),
+        };
+        let anchor_valid = match self.anchor_valid {
+            Some(v) => read(v),
+            None => Some(ones(frames * k)),
+        };
+        let (Some(mut point_valid), Some(mut anchor_valid)) = (point_valid, anchor_valid) else {
+            return Ok(None);
+        };
+        let length = usize::try_from(h * w).unwrap_or(0);
+        // Non-zero validity counts as valid, as its `Bool` conversion does.
+        for v in point_valid.iter_mut().chain(anchor_valid.iter_mut()) {
+            *v = if *v != 0.0 { 1.0 } else { 0.0 };
+        }
+        for (frame, valid) in point_valid.chunks(length.max(1)).enumerate() {
+            let coordinates = &mut points[frame * 3 * length..(frame + 1) * 3 * length];
+            for axis in coordinates.chunks_mut(length.max(1)) {
+                for (x, v) in axis.iter_mut().zip(valid) {
+                    if *v == 0.0 {
+                        *x = 0.0;
+                    }
+                }
+            }
+        }
+        for (anchor, v) in anchors.chunks_mut(3).zip(&anchor_valid) {
+            if *v == 0.0 {
+                anchor.fill(0.0);
+            }
+        }
+        for (values, name) in [(&points, "points"), (&anchors, "anchors")] {
+            if values.iter().any(|x| !x.is_finite()) {
+                return Err(NetworkError::InputValue {
+                    name,
+                    reason: "holds NaN or infinite values".to_string(),
+                });
+            }
+        }
+        Ok(Some(HostGeometry {
+            points,
+            point_valid,
+            anchors,
+            anchor_valid,
+        }))
     }
 }
 
@@ -301,6 +384,68 @@ mod tests {
             Vec::<bool>::try_from(has_anchor).unwrap(),
             vec![true, false]
         );
+    }
+
+    #[test]
+    fn host_geometry_equals_the_flattened_tensors_and_refuses_the_same_values() {
+        let (n, h, w, k) = (2, 3, 4, 5);
+        let points = Tensor::rand([n, 3, h, w], (Kind::Float, Device::Cpu));
+        let valid = Tensor::rand([n, h, w], (Kind::Float, Device::Cpu)).gt(0.3);
+        let anchors = Tensor::rand([n, k, 3], (Kind::Float, Device::Cpu));
+        let anchor_valid = Tensor::rand([n, k], (Kind::Float, Device::Cpu)).gt(0.4);
+        // NaN where a point or anchor is invalid: zeroed, not refused.
+        let points = points.masked_fill(&valid.logical_not().unsqueeze(1), f64::NAN);
+        let anchors = anchors.masked_fill(&anchor_valid.logical_not().unsqueeze(-1), f64::NAN);
+        let geometry = AnchorGeometry {
+            points: &points,
+            point_valid: Some(&valid),
+            anchors: &anchors,
+            anchor_valid: Some(&anchor_valid),
+        };
+        let flat = geometry.flatten(n, h, w, Device::Cpu).unwrap();
+        let host = geometry.host_flatten(n, h, w).unwrap().unwrap();
+        let read = |t: &Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).unwrap();
+        assert_eq!(host.points, read(&flat.points.permute([0, 2, 1])));
+        assert_eq!(host.point_valid, read(&flat.point_valid));
+        assert_eq!(host.anchors, read(&flat.anchors));
+        assert_eq!(host.anchor_valid, read(&flat.anchor_valid));
+        // Without validity every entry counts.
+        let all = AnchorGeometry {
+            points: &points.nan_to_num(0.0, None, None),
+            point_valid: None,
+            anchors: &anchors.nan_to_num(0.0, None, None),
+            anchor_valid: None,
+        };
+        let host = all.host_flatten(n, h, w).unwrap().unwrap();
+        assert!(
+            host.point_valid
+                .iter()
+                .chain(&host.anchor_valid)
+                .all(|v| *v == 1.0)
+        );
+        // A NaN at a valid point or anchor is an error naming it, as for the tensors.
+        let everything = Tensor::ones([n, h, w], (Kind::Bool, Device::Cpu));
+        let every_anchor = Tensor::ones([n, k], (Kind::Bool, Device::Cpu));
+        let finite_points = points.nan_to_num(0.0, None, None);
+        for (name, points) in [("points", &points), ("anchors", &finite_points)] {
+            let bad = AnchorGeometry {
+                points,
+                point_valid: Some(&everything),
+                anchors: &anchors,
+                anchor_valid: Some(&every_anchor),
+            };
+            let (flat, host) = (bad.flatten(n, h, w, Device::Cpu), bad.host_flatten(n, h, w));
+            for result in [flat.map(|_| ()), host.map(|_| ())] {
+                match result {
+                    Err(NetworkError::InputValue { name: found, .. }) => assert_eq!(found, name),
+                    other => panic!("{name}: unexpected {other:?}"),
+                }
+            }
+        }
+        assert!(matches!(
+            geometry.host_flatten(n, h + 1, w),
+            Err(NetworkError::InputShape { name: "points", .. })
+        ));
     }
 
     #[test]

@@ -119,8 +119,8 @@ pub(crate) struct FineWeights {
 /// One frame's inputs: the features as rows, the geometry of its distance embedding and
 /// the pixels whose descriptors are read.
 pub(crate) struct FrameFine<'a> {
-    /// `[h * w, C]` row-major.
-    pub rows: &'a [f32],
+    /// `[C, h * w]`: the features, channel-major.
+    pub features: &'a [f32],
     /// The embedding's geometry on the `2h x 2w` grid; `None` without the embedding.
     pub embedding: Option<FrameEmbedding<'a>>,
     /// Flat pixels of the `2h x 2w` map (checked by the caller).
@@ -158,7 +158,7 @@ pub(crate) fn fine_descriptors(
         && weights.distance.as_ref().is_none_or(|r| r.len() == e * c)
         && e.is_multiple_of(2);
     let frame_fits = |f: &FrameFine<'_>| {
-        f.rows.len() == cells * c
+        f.features.len() == cells * c
             && f.pixels.iter().all(|&p| p >= 0 && (p as usize) < length)
             && match (&f.embedding, &weights.distance) {
                 (Some(g), Some(_)) => {
@@ -191,7 +191,7 @@ pub(crate) fn fine_descriptors(
                     let mut low = scratch(cells * width);
                     let block = cells.div_ceil(threads).max(1);
                     low.par_chunks_mut(block * width)
-                        .zip(frame.rows.par_chunks(block * c))
+                        .zip(keys.rows.par_chunks(block * c))
                         .for_each(|(low, rows)| {
                             product(rows, &weights.query_head, rows.len() / c, c, width, low);
                         });
@@ -205,7 +205,7 @@ pub(crate) fn fine_descriptors(
                     .for_each(|(out, pixels)| {
                         let source = match &projected_low {
                             Some(low) => Projection::Cells(low),
-                            None => Projection::Rows(frame.rows),
+                            None => Projection::Rows(&keys.rows),
                         };
                         pixel_descriptors(keys, weights, source, pixels, [h, w], out);
                     });
@@ -218,6 +218,7 @@ pub(crate) fn fine_descriptors(
 /// What the pixels of a frame read: `R = r W_R^T` at every pixel and
 /// `M = [KV W_H^T | k_sum^T]`.
 struct FrameAttention {
+    rows: Scratch,
     distance: Option<Scratch>,
     m: Scratch,
 }
@@ -250,16 +251,11 @@ fn frame_attention(
 ) -> FrameAttention {
     let (c, d) = (weights.channels, weights.descriptor);
     let (cells, length) = (h * w, 4 * h * w);
+    let mut rows = scratch(cells * c);
+    transpose(frame.features, c, cells, &mut rows);
     // Keys and values at 1/4 resolution, interleaved per cell: [K_low | V_low].
     let mut key_value = scratch(cells * 2 * c);
-    product(
-        frame.rows,
-        &weights.key_value,
-        cells,
-        c,
-        2 * c,
-        &mut key_value,
-    );
+    product(&rows, &weights.key_value, cells, c, 2 * c, &mut key_value);
     let (mut keys_low, mut values_low) = (scratch(cells * c), scratch(cells * c));
     for ((kv, k), v) in key_value
         .chunks_exact(2 * c)
@@ -326,7 +322,7 @@ fn frame_attention(
     for (row, s) in m.chunks_exact_mut(d + 1).zip(k_sum.iter()) {
         row[d] = *s;
     }
-    FrameAttention { distance, m }
+    FrameAttention { rows, distance, m }
 }
 
 /// The descriptors of a run of a frame's `pixels` (`out` their `[P, D]` rows) on an
@@ -373,6 +369,21 @@ fn pixel_descriptors(
     product(&phi, &keys.m, pixels.len(), c, d + 1, &mut attended);
     let residual = weights.residual.then_some(&query_head[..]);
     normalised_rows(&attended, residual, c, d, out);
+}
+
+/// The row-major `cols x rows` transpose of the row-major `rows x cols` matrix `x`, in
+/// square tiles so that reads and writes both stay within a few cache lines.
+fn transpose(x: &[f32], rows: usize, cols: usize, out: &mut [f32]) {
+    const TILE: usize = 16;
+    for r0 in (0..rows).step_by(TILE) {
+        for c0 in (0..cols).step_by(TILE) {
+            for r in r0..(r0 + TILE).min(rows) {
+                for c in c0..(c0 + TILE).min(cols) {
+                    out[c * rows + r] = x[r * cols + c];
+                }
+            }
+        }
+    }
 }
 
 /// Rows `[P, n]` of the upsampled map `B g` at `pixels` from `g` as `[h * w, n]` rows.

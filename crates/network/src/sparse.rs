@@ -174,16 +174,6 @@ fn upsample_adjoint_axis(g: &Tensor, dim: i64) -> Tensor {
     low
 }
 
-/// [`crate::embedding::FlatGeometry`] on the host: points `[N, 3, L]` (channel-major),
-/// point validity `[N, L]`, anchors `[N, K, 3]`, anchor validity `[N, K]`, and `sigma_d`.
-struct HostGeometry {
-    points: Vec<f32>,
-    point_valid: Vec<f32>,
-    anchors: Vec<f32>,
-    anchor_valid: Vec<f32>,
-    sigma: f32,
-}
-
 /// The key side of the linear attention of [`FeatureNetwork::refine_at`], shared by every
 /// query of a frame.
 struct LinearKeys {
@@ -364,7 +354,7 @@ impl FeatureNetwork {
             &attention.distance,
         ) {
             (false, _, _) => None,
-            (true, Some(g), Some(_)) => match self.host_geometry(g, n, 2 * h, 2 * w)? {
+            (true, Some(g), Some(_)) => match g.host_flatten(n, 2 * h, 2 * w)? {
                 Some(inputs) => Some(inputs),
                 None => return Ok(None),
             },
@@ -373,13 +363,9 @@ impl FeatureNetwork {
         let read =
             |t: &Tensor| Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view([-1]));
         let transposed = |parts: &[&Tensor]| read(&Tensor::cat(parts, 0).transpose(0, 1));
-        let (Ok(rows), Ok(key_value), Ok(query_head), Ok(head_t)) = (
-            read(
-                &features
-                    .to_kind(Kind::Float)
-                    .view([n, c, h * w])
-                    .permute([0, 2, 1]),
-            ),
+        // Channel-major as stored; each frame's job transposes its own.
+        let (Ok(features), Ok(key_value), Ok(query_head), Ok(head_t)) = (
+            read(features),
             transposed(&[&attention.key.ws, &attention.value.ws]),
             transposed(&[&attention.query.ws, &head.ws]),
             transposed(&[&head.ws]),
@@ -406,6 +392,11 @@ impl FeatureNetwork {
             residual: attention.config.residual,
         };
         let length = 4 * h * w;
+        let sigma = self
+            .scalars()
+            .sigma_d()
+            .to_kind(Kind::Float)
+            .double_value(&[]) as f32;
         let frame_geometry = |i: usize| -> Option<FrameEmbedding<'_>> {
             let g = embedding.as_ref()?;
             let anchors = g.anchor_valid.len() / frames.max(1);
@@ -414,7 +405,7 @@ impl FeatureNetwork {
                 point_valid: g.point_valid.get(i * length..(i + 1) * length)?,
                 anchors: g.anchors.get(i * 3 * anchors..(i + 1) * 3 * anchors)?,
                 anchor_valid: g.anchor_valid.get(i * anchors..(i + 1) * anchors)?,
-                sigma: g.sigma,
+                sigma,
             })
         };
         let cells = h * w;
@@ -425,7 +416,9 @@ impl FeatureNetwork {
                 return Ok(None);
             }
             jobs.push(FrameFine {
-                rows: rows.get(i * cells * c..(i + 1) * cells * c).unwrap_or(&[]),
+                features: features
+                    .get(i * cells * c..(i + 1) * cells * c)
+                    .unwrap_or(&[]),
                 embedding,
                 pixels,
             });
@@ -438,42 +431,6 @@ impl FeatureNetwork {
                 .map(|v| Tensor::from_slice(v).view([-1, d as i64]))
                 .collect(),
         ))
-    }
-
-    /// The validated geometry of the distance embedding on the `big_h x big_w` grid of `n`
-    /// frames as host values ([`HostGeometry`]); `None` where the host cannot read it.
-    fn host_geometry(
-        &self,
-        geometry: &AnchorGeometry<'_>,
-        n: i64,
-        big_h: i64,
-        big_w: i64,
-    ) -> Result<Option<HostGeometry>> {
-        let flat = geometry.flatten(n, big_h, big_w, self.device())?;
-        let read =
-            |t: &Tensor| Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view([-1]));
-        // Channel-major [N, 3, P]: the layout `AnchorGeometry::flatten` permuted from.
-        let points = read(&flat.points.permute([0, 2, 1]));
-        let (Ok(points), Ok(point_valid), Ok(anchors), Ok(anchor_valid)) = (
-            points,
-            read(&flat.point_valid),
-            read(&flat.anchors),
-            read(&flat.anchor_valid),
-        ) else {
-            return Ok(None);
-        };
-        let sigma = self
-            .scalars()
-            .sigma_d()
-            .to_kind(Kind::Float)
-            .double_value(&[]) as f32;
-        Ok(Some(HostGeometry {
-            points,
-            point_valid,
-            anchors,
-            anchor_valid,
-            sigma,
-        }))
     }
 
     /// Checks `features` and `pixels` of [`Self::refine_at`]; returns `[N, C, h, w, L]`
