@@ -8,7 +8,7 @@
 //! - `pose_gru.*`: the GRU pose block.
 //! - `scalars.*`: the learned scalars.
 
-use tch::nn;
+use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::attention::{AnchorAttention, anchor_attention};
@@ -351,19 +351,12 @@ impl FeatureNetwork {
 
     /// The head and L2 normalisation over channels of an `[N, C, h, w]` map.
     fn describe(head: Option<&nn::Linear>, map: &Tensor) -> Tensor {
-        let Some(head) = head else {
-            return map.shallow_clone();
+        let projected = match head {
+            Some(head) => head
+                .forward(&map.permute([0, 2, 3, 1]))
+                .permute([0, 3, 1, 2]),
+            None => return map.shallow_clone(),
         };
-        // W [D, C] times the channel-major map [N, C, h w]: the product lands in the map's
-        // own layout, without a channels-last copy in and a strided result out.
-        let size = map.size();
-        let (n, c, h, w) = (size[0], size[1], size[2], size[3]);
-        let projected = head.ws.matmul(&map.reshape([n, c, h * w]));
-        let projected = match &head.bs {
-            Some(bias) => projected + bias.view([1, -1, 1]),
-            None => projected,
-        };
-        let projected = projected.view([n, -1, h, w]);
         let norm = projected
             .square()
             .sum_dim_intlist([1].as_slice(), true, Kind::Float)
