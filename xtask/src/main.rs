@@ -34,8 +34,8 @@ enum Command {
     /// Run criterion benchmarks (all of them, or one kernel).
     Bench {
         /// Which benchmark: kabsch, sync, sinkhorn (with the libtorch comparison),
-        /// multimatch, load, render, network, attention, or all; `register` times the
-        /// test-time path beside the SIFT + RANSAC peer (not part of `all`).
+        /// multimatch, load, render, network, attention, fine_features, or all; `register`
+        /// times the test-time path beside the SIFT + RANSAC peer (not part of `all`).
         #[arg(default_value = "all")]
         which: String,
         /// Extra arguments passed to criterion (after `--`).

@@ -92,6 +92,7 @@ const BENCHES: &[(&str, &str, &str)] = &[
     ("render", "anchorreg-rgbd", "render"),
     ("network", "anchorreg-network", "network"),
     ("attention", "anchorreg-network", "attention"),
+    ("fine_features", "anchorreg-network", "fine_features"),
 ];
 
 /// Runs the benchmarks named `which` (or all), on two threads as recorded in the docs.
