@@ -189,6 +189,21 @@ struct LinearKeys {
     kv: Tensor,
 }
 
+impl LinearKeys {
+    /// `phi(q) = elu(q + r_p W_R) + 1` for the queries `q` of frame `frame` at its pixels
+    /// `pixels` (the distance term where the embedding is on).
+    fn query_feature_map(&self, q: Tensor, frame: i64, pixels: &[i64]) -> Tensor {
+        let q = match &self.distance_term {
+            Some(rw) => {
+                let index = Tensor::from_slice(pixels).to_device(rw.device());
+                q + rw.get(frame).index_select(0, &index)
+            }
+            None => q,
+        };
+        q.elu() + 1.0
+    }
+}
+
 impl FeatureNetwork {
     /// `Z_i` at the flat pixels `pixels[i]` (`y * 2w + x` on the `2h x 2w` grid) of each frame
     /// of `features [N, 128, h, w]`: `[P_i, 128]` per frame, equal (up to `f32` rounding) to
@@ -208,20 +223,12 @@ impl FeatureNetwork {
         }
         let keys = self.linear_keys(features, geometry)?;
         let [_, _, h, w] = keys.shape;
-        let device = self.device();
         let mut out = Vec::with_capacity(pixels.len());
         for (frame, list) in pixels.iter().enumerate() {
             let i = frame as i64;
             let x = upsampled_rows(&keys.rows.get(i), h, w, list);
             let q = attention.query.forward(&x);
-            let q = match &keys.distance_term {
-                Some(rw) => {
-                    let index = Tensor::from_slice(list).to_device(device);
-                    q + rw.get(i).index_select(0, &index)
-                }
-                None => q,
-            };
-            let phi_q = q.elu() + 1.0;
+            let phi_q = keys.query_feature_map(q, i, list);
             let normaliser = phi_q.matmul(&keys.k_sum.get(i).transpose(0, 1));
             let attended = phi_q.matmul(&keys.kv.get(i)) / normaliser.clamp_min(1e-12);
             out.push(if attention.config.residual {
@@ -274,7 +281,6 @@ impl FeatureNetwork {
         let keys = self.linear_keys(features, geometry)?;
         let [_, c, h, w] = keys.shape;
         let d = head.ws.size()[0];
-        let device = self.device();
         // [C + D, C]: the query and head projections stacked, one product for both.
         let query_head = Tensor::cat(&[&attention.query.ws, &head.ws], 0).transpose(0, 1);
         let head_t = head.ws.transpose(0, 1);
@@ -289,14 +295,7 @@ impl FeatureNetwork {
                 upsampled_rows(&rows, h, w, list).matmul(&query_head)
             };
             let q = projected.narrow(1, 0, c);
-            let q = match &keys.distance_term {
-                Some(rw) => {
-                    let index = Tensor::from_slice(list).to_device(device);
-                    q + rw.get(i).index_select(0, &index)
-                }
-                None => q,
-            };
-            let phi_q = q.elu() + 1.0;
+            let phi_q = keys.query_feature_map(q, i, list);
             // [C, D + 1]: KV W_H^T beside k_sum^T.
             let products = Tensor::cat(
                 &[
