@@ -18,16 +18,17 @@
 //! ```
 //!
 //! (`h_p` only with the residual). The projection `f [W_Q; W_H]^T` runs on the `h w` cells
-//! where the frame reads more pixels than that, on the gathered pixels otherwise. The two
-//! frames of a pair run on their own cores. Equal to the tensor path up to `f32` rounding.
+//! where the frame reads more pixels than that, on the gathered pixels otherwise. The key
+//! side of each frame runs on its own core, then each frame's pixels are split between the
+//! cores. Equal to the tensor path up to `f32` rounding.
+
+use std::cell::RefCell;
+use std::ops::{Deref, DerefMut};
 
 use anchorreg_matching::sinkhorn::SinkhornScalar;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
-
-use std::cell::RefCell;
-use std::ops::{Deref, DerefMut};
 
 use crate::embedding::frame_mean_distance;
 use crate::key_sums::{bilinear_taps, frame_key_sums, source_taps};
