@@ -117,6 +117,11 @@ pub fn bench(which: &str, criterion_args: &[String]) -> Result<()> {
         command
             .env("RAYON_NUM_THREADS", "2")
             .args(["bench", "-p", package, "--bench", target, "--"]);
+        // The registrar's fine stage runs host kernels between libtorch calls: it is timed
+        // with the threads registration runs with (passive OpenMP waiting).
+        if *target == "fine_features" {
+            registration_threads(&mut command);
+        }
         command.args(criterion_args);
         run(
             command,

@@ -282,6 +282,12 @@ fn check_depth(
 
 /// Registers RGB-D frames with a trained network: the library's entry point.
 ///
+/// Threads: the path interleaves libtorch's OpenMP threads with host kernels on rayon's.
+/// Run it with `OMP_WAIT_POLICY=PASSIVE` (what `cargo xtask register`, `eval` and `demo`
+/// set): under OpenMP's default active waiting, libtorch's idle threads spin on after each
+/// of its calls and take the cores from the host kernels that follow (the fine descriptors
+/// of a pair at 128 x 128 took 15-16 ms instead of 9-10 ms; docs/benchmarks.md).
+///
 /// ```
 /// use anchorreg_network::{FeatureNetwork, NetworkConfig};
 /// use anchorreg_rgbd::render::{RenderSettings, SequenceConfig, SyntheticSequence};
