@@ -252,21 +252,23 @@ fn frame_attention(
 ) -> FrameAttention {
     let (c, d) = (weights.channels, weights.descriptor);
     let (cells, length) = (h * w, 4 * h * w);
+    // The features as rows [h w, C], then the keys and values at 1/4 resolution, each
+    // from its half of [W_K; W_V]^T.
     let mut rows = scratch(cells * c);
-    transpose(frame.features, c, cells, &mut rows);
-    // Keys and values at 1/4 resolution, interleaved per cell: [K_low | V_low].
-    let mut key_value = scratch(cells * 2 * c);
-    product(&rows, &weights.key_value, cells, c, 2 * c, &mut key_value);
+    MatMut::from_row_major_slice_mut(&mut rows, cells, c)
+        .copy_from(MatRef::from_row_major_slice(frame.features, c, cells).transpose());
+    let key_value = MatRef::from_row_major_slice(&weights.key_value, c, 2 * c);
     let (mut keys_low, mut values_low) = (scratch(cells * c), scratch(cells * c));
-    for ((kv, k), v) in key_value
-        .chunks_exact(2 * c)
-        .zip(keys_low.chunks_exact_mut(c))
-        .zip(values_low.chunks_exact_mut(c))
-    {
-        k.copy_from_slice(&kv[..c]);
-        v.copy_from_slice(&kv[c..]);
+    for (out, half) in [(&mut keys_low, 0), (&mut values_low, c)] {
+        matmul(
+            MatMut::from_row_major_slice_mut(out, cells, c),
+            Accum::Replace,
+            MatRef::from_row_major_slice(&rows, cells, c),
+            key_value.subcols(half, c),
+            1.0f32,
+            Par::Seq,
+        );
     }
-    drop(key_value);
     // R = r W_R^T at every pixel, r from rho_p / sigma_d.
     let distance = match (&frame.embedding, &weights.distance) {
         (Some(g), Some(w_r)) => {
@@ -372,23 +374,15 @@ fn pixel_descriptors(
     normalised_rows(&attended, residual, c, d, out);
 }
 
-/// The row-major `cols x rows` transpose of the row-major `rows x cols` matrix `x`, in
-/// square tiles so that reads and writes both stay within a few cache lines.
-fn transpose(x: &[f32], rows: usize, cols: usize, out: &mut [f32]) {
-    const TILE: usize = 16;
-    for r0 in (0..rows).step_by(TILE) {
-        for c0 in (0..cols).step_by(TILE) {
-            for r in r0..(r0 + TILE).min(rows) {
-                for c in c0..(c0 + TILE).min(cols) {
-                    out[c * rows + r] = x[r * cols + c];
-                }
-            }
-        }
-    }
-}
-
 /// Rows `[P, n]` of the upsampled map `B g` at `pixels` from `g` as `[h * w, n]` rows.
-fn upsampled_rows(g: &[f32], h: usize, w: usize, n: usize, pixels: &[i64], out: &mut [f32]) {
+pub(crate) fn upsampled_rows(
+    g: &[f32],
+    h: usize,
+    w: usize,
+    n: usize,
+    pixels: &[i64],
+    out: &mut [f32],
+) {
     for (&p, row) in pixels.iter().zip(out.chunks_exact_mut(n)) {
         let p = p as usize;
         let taps = bilinear_taps(source_taps(p / (2 * w), h), source_taps(p % (2 * w), w), w);

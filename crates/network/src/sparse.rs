@@ -28,7 +28,9 @@ use tch::{Kind, Tensor};
 use crate::attention::{SOFTMAX_QUERY_CHUNK, chunked_softmax_attention};
 use crate::config::FEATURE_CHANNELS;
 use crate::embedding::AnchorGeometry;
-use crate::host_fine::{FineWeights, FrameEmbedding, FrameFine, fine_descriptors};
+use crate::host_fine::{
+    FineWeights, FrameEmbedding, FrameFine, fine_descriptors, upsampled_rows as host_upsampled_rows,
+};
 use crate::key_sums::{FrameKeys, bilinear_taps, key_sums, source_taps};
 use crate::model::FeatureNetwork;
 use crate::tensor_util::ensure_shape;
@@ -38,6 +40,19 @@ use crate::{NetworkError, Result};
 /// from `f` given as `[h * w, C]` rows: four taps per pixel.
 fn upsampled_rows(rows: &Tensor, h: i64, w: i64, pixels: &[i64]) -> Tensor {
     let (wide, count) = (2 * w, pixels.len());
+    let [rows_low, columns_low] = [h, w].map(|v| v as usize);
+    let device = rows.device();
+    // Without a gradient to track, the taps are summed on the host: one pass over the
+    // output instead of four gathers, four products and three sums over `[P, C]` tensors.
+    if device == tch::Device::Cpu && !rows.requires_grad() {
+        let channels = usize::try_from(rows.size()[1]).unwrap_or(0);
+        if let Ok(source) = Vec::<f32>::try_from(rows.to_kind(Kind::Float).contiguous().view([-1]))
+        {
+            let mut out = vec![0.0f32; count * channels];
+            host_upsampled_rows(&source, rows_low, columns_low, channels, pixels, &mut out);
+            return Tensor::from_slice(&out).view([count as i64, channels as i64]);
+        }
+    }
     let mut index = [
         Vec::with_capacity(count),
         Vec::with_capacity(count),
@@ -50,7 +65,6 @@ fn upsampled_rows(rows: &Tensor, h: i64, w: i64, pixels: &[i64]) -> Tensor {
         Vec::with_capacity(count),
         Vec::with_capacity(count),
     ];
-    let [rows_low, columns_low] = [h, w].map(|v| v as usize);
     for &p in pixels {
         let row = source_taps((p / wide) as usize, rows_low);
         let column = source_taps((p % wide) as usize, columns_low);
@@ -60,27 +74,6 @@ fn upsampled_rows(rows: &Tensor, h: i64, w: i64, pixels: &[i64]) -> Tensor {
         {
             index[t].push(i as i64);
             weight[t].push(wt);
-        }
-    }
-    let device = rows.device();
-    // Without a gradient to track, the taps are summed on the host: one pass over the
-    // output instead of four gathers, four products and three sums over `[P, C]` tensors.
-    if device == tch::Device::Cpu && !rows.requires_grad() {
-        let channels = usize::try_from(rows.size()[1]).unwrap_or(0);
-        if let Ok(source) = Vec::<f32>::try_from(rows.to_kind(Kind::Float).contiguous().view([-1]))
-        {
-            let mut out = vec![0.0f32; count * channels];
-            for (pixel, row) in out.chunks_mut(channels.max(1)).enumerate() {
-                for (index, weight) in index.iter().zip(&weight) {
-                    let start = usize::try_from(index[pixel]).unwrap_or(0) * channels;
-                    let tap = &source[start..start + channels];
-                    let wt = weight[pixel];
-                    for (o, x) in row.iter_mut().zip(tap) {
-                        *o += x * wt;
-                    }
-                }
-            }
-            return Tensor::from_slice(&out).view([count as i64, channels as i64]);
         }
     }
     let mut out: Option<Tensor> = None;
