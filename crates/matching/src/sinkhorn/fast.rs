@@ -107,7 +107,7 @@ simd_kernel! {
             *ri = (scale, min_of(krow));
             for ((kj, mj), sj) in krow.iter().zip(pm.iter_mut()).zip(ps.iter_mut()) {
                 let x = *kj * scale;
-                *mj = if x > *mj { x } else { *mj };
+                *mj = x.max_non_negative(*mj);
                 *sj += x;
             }
         }

@@ -109,6 +109,11 @@ pub trait SinkhornScalar:
     fn is_finite(self) -> bool;
     /// The larger of two values (the non-NaN one if one is NaN).
     fn max(self, other: Self) -> Self;
+    /// The larger of two values that are each `+0`, positive or `+inf`, compared as the
+    /// signed integers of their bits (which order such values as the floats). Unlike
+    /// [`Self::max`] it has no NaN case, so an in-place running maximum compiles to a
+    /// plain store instead of a masked one (slow on AMD Zen); a NaN wins over any number.
+    fn max_non_negative(self, other: Self) -> Self;
     /// Replaces every `x` in `xs` by `e^x`, vectorizably. Accurate to a few ulps on the
     /// normal range; results below the smallest normal number are flushed to zero.
     fn exp_in_place(xs: &mut [Self]);
@@ -118,7 +123,7 @@ pub trait SinkhornScalar:
 const LANES: usize = 16;
 
 macro_rules! impl_scalar {
-    ($t:ty, $name:literal, $absorb:expr, $tiny:expr, $mass_tol:expr, $shift:expr,
+    ($t:ty, $int:ty, $name:literal, $absorb:expr, $tiny:expr, $mass_tol:expr, $shift:expr,
      $ln2hi:expr, $ln2lo:expr, $lo:expr, $hi:expr, $mant:expr, $bias:expr,
      [$($c:expr),+ $(,)?]) => {
         impl SinkhornScalar for $t {
@@ -157,6 +162,12 @@ macro_rules! impl_scalar {
             #[inline(always)]
             fn max(self, other: Self) -> Self {
                 <$t>::max(self, other)
+            }
+
+            #[inline(always)]
+            fn max_non_negative(self, other: Self) -> Self {
+                let (a, b) = (self.to_bits() as $int, other.to_bits() as $int);
+                <$t>::from_bits(a.max(b) as _)
             }
 
             #[inline(always)]
@@ -203,6 +214,7 @@ macro_rules! impl_scalar {
 
 impl_scalar!(
     f64,
+    i64,
     "f64",
     1e50,
     1e-290,
@@ -235,6 +247,7 @@ impl_scalar!(
 
 impl_scalar!(
     f32,
+    i32,
     "f32",
     1e8,
     1e-30,
@@ -415,5 +428,46 @@ mod tests {
         for k in 0..37 {
             assert_relative_eq!(y[k], b[k] + 2.0 * a[k], epsilon = 1e-15);
         }
+    }
+
+    #[test]
+    fn max_of_non_negative_values_equals_the_float_max() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let f32s = [
+            0.0_f32,
+            f32::MIN_POSITIVE,
+            1e-42,
+            0.5,
+            1.0,
+            3e38,
+            f32::INFINITY,
+        ];
+        let f64s = [
+            0.0_f64,
+            f64::MIN_POSITIVE,
+            5e-320,
+            0.5,
+            1.0,
+            1e300,
+            f64::INFINITY,
+        ];
+        for (&x, &y) in f32s.iter().zip(f32s.iter().rev()) {
+            assert_eq!(x.max_non_negative(y), x.max(y));
+        }
+        for (&x, &y) in f64s.iter().zip(f64s.iter().rev()) {
+            assert_eq!(x.max_non_negative(y), x.max(y));
+        }
+        for _ in 0..1000 {
+            let (x, y) = (
+                rng.random_range(0.0..1e3_f32),
+                rng.random_range(0.0..1e3_f32),
+            );
+            assert_eq!(x.max_non_negative(y), x.max(y));
+        }
+        // `-0` orders below `+0`, as the signed bits say.
+        assert_eq!(
+            (-0.0_f32).max_non_negative(0.0).to_bits(),
+            0.0_f32.to_bits()
+        );
     }
 }
