@@ -189,6 +189,58 @@ simd_kernel! {
 }
 
 simd_kernel! {
+    /// [`finish_rows`] that also scans the chunk's inner rows (global index `first + di`
+    /// below `inner_rows`, the plan's rows without its slack row) over their first
+    /// `c - 1` entries (without the slack column): each row's first largest entry into
+    /// `best` as `(value, column)`, and per column the order key of its first largest
+    /// entry over these rows into `keys`. Row indices fit in `u32` (the caller checks).
+    fn finish_rows_matched<T: SinkhornScalar>(
+        kc: &mut [T],
+        rc: &mut [T],
+        pc: &mut [T],
+        keys: &mut [T::OrderKey],
+        best: &mut [(T, usize)],
+        u: &[T],
+        v: &[T],
+        c: usize,
+        first: usize,
+        inner_rows: usize,
+    ) -> () {
+        pc.fill(T::ZERO);
+        keys.fill(T::LOWEST_KEY);
+        for (di, ((krow, ri), bi)) in kc
+            .chunks_mut(c)
+            .zip(rc.iter_mut())
+            .zip(best.iter_mut())
+            .enumerate()
+        {
+            let ui = u[di];
+            for (kj, vj) in krow.iter_mut().zip(v) {
+                *kj = ui * *kj * *vj;
+            }
+            *ri = sum_of(krow);
+            add_assign(krow, pc);
+            let i = first + di;
+            if i >= inner_rows || c < 2 {
+                continue;
+            }
+            // Plan entries are >= +0 (products of non-negative scalings and kernel
+            // entries), as order keys need.
+            let inner = &krow[..c - 1];
+            let row = i as u32;
+            for (key, x) in keys.iter_mut().zip(inner) {
+                *key = (*key).max(x.order_key(row));
+            }
+            let largest = max_of(inner);
+            *bi = inner
+                .iter()
+                .position(|x| *x == largest)
+                .map_or((largest, usize::MAX), |j| (largest, j));
+        }
+    }
+}
+
+simd_kernel! {
     /// One exp-domain iteration over a chunk of stored kernel rows `kc` (rows of `c`
     /// entries, `K = diag(r) K' diag(e)`, `ev = e o v`): for each row `i`,
     /// `s = r_i K'_i . ev = (K v)_i`, the new scaling `u_i = a_i / s` into `unc`, and
@@ -272,6 +324,59 @@ pub fn sinkhorn_into<T: SinkhornScalar>(
     options: &SinkhornOptions,
     buffer: Vec<T>,
 ) -> Result<SinkhornOutput<T>, MatchingError> {
+    solve(problem, options, buffer, None).map(|(out, _)| out)
+}
+
+/// Mutual best matches `(row, column, plan entry)` of a plan's inner block.
+pub type MutualMatches = Vec<(usize, usize, f64)>;
+
+/// [`sinkhorn_into`] and the mutual best matches of its plan's inner block with plan
+/// entry at least `threshold`: the same matches, in the same order, as
+/// [`crate::hard_match::mutual_best_augmented`] of the returned plan, found in the pass
+/// that writes the plan instead of a second pass over it (4097^2 entries at 256 x 256
+/// input). Per column the pass keeps the order key of its first largest entry
+/// ([`SinkhornScalar::order_key`]), per row its first largest entry.
+///
+/// # Errors
+/// Those of [`sinkhorn_into`], and [`MatchingError::ShapeMismatch`] for more than
+/// `u32::MAX` rows.
+///
+/// ```
+/// use anchorreg_matching::hard_match::mutual_best_augmented;
+/// use anchorreg_matching::sinkhorn::{SinkhornOptions, SinkhornProblem, sinkhorn_into_with_mutual_best};
+/// let scores = [3.0_f32, 0.0, 0.5, 0.2, 2.5, 0.1];
+/// let problem = SinkhornProblem::new(&scores, 2, 3, 0.0);
+/// let (out, matches) =
+///     sinkhorn_into_with_mutual_best(&problem, &SinkhornOptions::fixed(20), Vec::new(), 0.1)?;
+/// assert_eq!(matches, mutual_best_augmented(&out.plan, 2, 3, 0.1));
+/// assert_eq!(matches.iter().map(|m| (m.0, m.1)).collect::<Vec<_>>(), [(0, 0), (1, 1)]);
+/// # Ok::<(), anchorreg_matching::MatchingError>(())
+/// ```
+pub fn sinkhorn_into_with_mutual_best<T: SinkhornScalar>(
+    problem: &SinkhornProblem<'_, T>,
+    options: &SinkhornOptions,
+    buffer: Vec<T>,
+    threshold: f64,
+) -> Result<(SinkhornOutput<T>, MutualMatches), MatchingError> {
+    // Order keys hold row indices in 32 bits.
+    if u32::try_from(problem.rows).is_err() {
+        return Err(MatchingError::ShapeMismatch {
+            what: "sinkhorn plan for mutual best matches",
+            expected: format!("at most {} rows", u32::MAX),
+            got: format!("{} rows", problem.rows),
+        });
+    }
+    solve(problem, options, buffer, Some(threshold)).map(|(out, m)| (out, m.unwrap_or_default()))
+}
+
+/// The iterations, then the plan (with the mutual best matches where `threshold` is
+/// given).
+fn solve<T: SinkhornScalar>(
+    problem: &SinkhornProblem<'_, T>,
+    options: &SinkhornOptions,
+    buffer: Vec<T>,
+    threshold: Option<f64>,
+) -> Result<(SinkhornOutput<T>, Option<MutualMatches>), MatchingError> {
     let ck = check_all_but_scores(problem, options)?;
     let mut st = State::new(problem.scores, problem.dustbin, &ck, buffer);
     if !st.log_step() {
@@ -291,7 +396,7 @@ pub fn sinkhorn_into<T: SinkhornScalar>(
             Step::Continue => {}
         }
     }
-    let out = st.finish(iterations, options.tolerance);
+    let (out, matches) = st.finish(iterations, options.tolerance, threshold);
     // Plan entries are non-negative, so a non-finite entry makes its row sum, hence the
     // marginal error, non-finite.
     if !out.marginal_error.is_finite() {
@@ -300,7 +405,7 @@ pub fn sinkhorn_into<T: SinkhornScalar>(
             iteration: out.iterations,
         });
     }
-    Ok(out)
+    Ok((out, matches))
 }
 
 enum Step {
@@ -329,6 +434,44 @@ type RowChunk<'x, T> = (
 );
 /// A chunk of the final pass: kernel rows, row sums, column accumulator.
 type FinishChunk<'x, T> = (usize, ((&'x mut [T], &'x mut [T]), &'x mut [T]));
+/// A chunk of the final pass with the mutual best scan: kernel rows, row sums, column
+/// accumulator, column order keys, row bests.
+type MatchedChunk<'x, T> = (
+    usize,
+    (
+        ((&'x mut [T], &'x mut [T]), &'x mut [T]),
+        (
+            &'x mut [<T as SinkhornScalar>::OrderKey],
+            &'x mut [(T, usize)],
+        ),
+    ),
+);
+
+/// The mutual best matches from the per-chunk column keys (`n` per chunk, merged by
+/// maximum: the first largest entry of each column over all rows) and the inner rows'
+/// bests, in row order.
+fn mutual_of<T: SinkhornScalar>(
+    keys: &[T::OrderKey],
+    best: &[(T, usize)],
+    n: usize,
+    threshold: f64,
+) -> MutualMatches {
+    let mut column = keys[..n].to_vec();
+    for chunk in keys.chunks(n).skip(1) {
+        for (k, c) in column.iter_mut().zip(chunk) {
+            *k = (*k).max(*c);
+        }
+    }
+    best.iter()
+        .enumerate()
+        .filter(|&(i, &(v, j))| {
+            j < n
+                && v.to_f64() >= threshold
+                && T::from_order_key(column[j]).1.map(|r| r as usize) == Some(i)
+        })
+        .map(|(i, &(v, j))| (i, j, v.to_f64()))
+        .collect()
+}
 
 #[derive(Clone, Copy, Default)]
 struct Stat {
@@ -639,8 +782,15 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
         Step::Continue
     }
 
-    /// Scales the kernel into the plan in place and assembles the output.
-    fn finish(mut self, iterations: usize, tolerance: f64) -> SinkhornOutput<T> {
+    /// Scales the kernel into the plan in place and assembles the output; with a
+    /// `threshold`, also the plan's mutual best matches (see
+    /// [`sinkhorn_into_with_mutual_best`]).
+    fn finish(
+        mut self,
+        iterations: usize,
+        tolerance: f64,
+        threshold: Option<f64>,
+    ) -> (SinkhornOutput<T>, Option<MutualMatches>) {
         let (c, rpc) = (self.c, self.rows_per_chunk);
         let mut row_sums = vec![T::ZERO; self.r];
         // P = diag(u o r) K' diag(e o v).
@@ -657,23 +807,53 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             .map(|(vj, ej)| *vj * *ej)
             .collect();
         let (ur, ev) = (&ur, &ev);
-        let pass = |(ch, ((kc, rc), pc)): FinishChunk<'_, T>| {
-            finish_rows(kc, rc, pc, &ur[ch * rpc..], ev, c);
-        };
-        if self.parallel {
-            self.k
-                .par_chunks_mut(rpc * c)
-                .zip(row_sums.par_chunks_mut(rpc))
-                .zip(self.partials.par_chunks_mut(c))
-                .enumerate()
-                .for_each(pass);
+        let (m, n) = (self.ck.m, self.ck.n);
+        let mut matches = None;
+        if let Some(threshold) = threshold {
+            // `n >= 1`: empty problems are refused before the iterations.
+            let chunks = self.partials.len() / c;
+            let mut keys = vec![T::LOWEST_KEY; chunks * n];
+            let mut best = vec![(T::ZERO, usize::MAX); self.r];
+            let pass = |(ch, (((kc, rc), pc), (kk, bc))): MatchedChunk<'_, T>| {
+                finish_rows_matched(kc, rc, pc, kk, bc, &ur[ch * rpc..], ev, c, ch * rpc, m);
+            };
+            if self.parallel {
+                self.k
+                    .par_chunks_mut(rpc * c)
+                    .zip(row_sums.par_chunks_mut(rpc))
+                    .zip(self.partials.par_chunks_mut(c))
+                    .zip(keys.par_chunks_mut(n).zip(best.par_chunks_mut(rpc)))
+                    .enumerate()
+                    .for_each(pass);
+            } else {
+                self.k
+                    .chunks_mut(rpc * c)
+                    .zip(row_sums.chunks_mut(rpc))
+                    .zip(self.partials.chunks_mut(c))
+                    .zip(keys.chunks_mut(n).zip(best.chunks_mut(rpc)))
+                    .enumerate()
+                    .for_each(pass);
+            }
+            matches = Some(mutual_of(&keys, &best[..m], n, threshold));
         } else {
-            self.k
-                .chunks_mut(rpc * c)
-                .zip(row_sums.chunks_mut(rpc))
-                .zip(self.partials.chunks_mut(c))
-                .enumerate()
-                .for_each(pass);
+            let pass = |(ch, ((kc, rc), pc)): FinishChunk<'_, T>| {
+                finish_rows(kc, rc, pc, &ur[ch * rpc..], ev, c);
+            };
+            if self.parallel {
+                self.k
+                    .par_chunks_mut(rpc * c)
+                    .zip(row_sums.par_chunks_mut(rpc))
+                    .zip(self.partials.par_chunks_mut(c))
+                    .enumerate()
+                    .for_each(pass);
+            } else {
+                self.k
+                    .chunks_mut(rpc * c)
+                    .zip(row_sums.chunks_mut(rpc))
+                    .zip(self.partials.chunks_mut(c))
+                    .enumerate()
+                    .for_each(pass);
+            }
         }
         self.reduce_partials();
         let marginal_error = marginal_violation(&row_sums, &self.w, &self.ck.a, &self.ck.b);
@@ -689,7 +869,7 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             .zip(&self.v)
             .map(|(gj, vj)| *gj + vj.ln())
             .collect();
-        SinkhornOutput {
+        let out = SinkhornOutput {
             plan: self.k,
             rows: self.ck.m,
             cols: self.ck.n,
@@ -698,6 +878,7 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             iterations,
             marginal_error,
             converged: marginal_error <= tolerance,
-        }
+        };
+        (out, matches)
     }
 }

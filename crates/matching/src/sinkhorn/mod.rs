@@ -69,7 +69,7 @@ pub use backward::{
     BackwardOptions, BackwardSolver, PlanGradient, SinkhornGradient, sinkhorn_backward,
 };
 pub use batch::{sinkhorn_backward_batch, sinkhorn_batch};
-pub use fast::{sinkhorn, sinkhorn_into};
+pub use fast::{MutualMatches, sinkhorn, sinkhorn_into, sinkhorn_into_with_mutual_best};
 pub use reference::sinkhorn_log;
 pub use scalar::SinkhornScalar;
 

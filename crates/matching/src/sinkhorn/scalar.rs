@@ -114,6 +114,17 @@ pub trait SinkhornScalar:
     /// [`Self::max`] it has no NaN case, so an in-place running maximum compiles to a
     /// plain store instead of a masked one (slow on AMD Zen); a NaN wins over any number.
     fn max_non_negative(self, other: Self) -> Self;
+
+    /// An integer that orders pairs `(x, index)` of a value `x >= +0` and an index: by
+    /// value, then the smaller index first. A running maximum of keys is the first index
+    /// of the largest value, and, an integer maximum, it vectorizes without masked stores.
+    type OrderKey: Copy + Ord + Send + Sync + Debug;
+    /// A key below every [`Self::order_key`].
+    const LOWEST_KEY: Self::OrderKey;
+    /// The key of `(self, index)`: the value's bits above the complement of the index.
+    fn order_key(self, index: u32) -> Self::OrderKey;
+    /// The value and index a key was made of; [`Self::LOWEST_KEY`] gives no index.
+    fn from_order_key(key: Self::OrderKey) -> (Self, Option<u32>);
     /// Replaces every `x` in `xs` by `e^x`, vectorizably. Accurate to a few ulps on the
     /// normal range; results below the smallest normal number are flushed to zero.
     fn exp_in_place(xs: &mut [Self]);
@@ -123,7 +134,7 @@ pub trait SinkhornScalar:
 const LANES: usize = 16;
 
 macro_rules! impl_scalar {
-    ($t:ty, $int:ty, $name:literal, $absorb:expr, $tiny:expr, $mass_tol:expr, $shift:expr,
+    ($t:ty, $int:ty, $key:ty, $name:literal, $absorb:expr, $tiny:expr, $mass_tol:expr, $shift:expr,
      $ln2hi:expr, $ln2lo:expr, $lo:expr, $hi:expr, $mant:expr, $bias:expr,
      [$($c:expr),+ $(,)?]) => {
         impl SinkhornScalar for $t {
@@ -162,6 +173,23 @@ macro_rules! impl_scalar {
             #[inline(always)]
             fn max(self, other: Self) -> Self {
                 <$t>::max(self, other)
+            }
+
+            type OrderKey = $key;
+            const LOWEST_KEY: $key = <$key>::MIN;
+
+            #[inline(always)]
+            fn order_key(self, index: u32) -> $key {
+                // Non-negative values have the sign bit clear, so the key is >= 0.
+                (((self.to_bits() as $key) << 32) | <$key>::from(u32::MAX - index))
+            }
+
+            fn from_order_key(key: $key) -> (Self, Option<u32>) {
+                if key < 0 {
+                    return (<$t>::NEG_INFINITY, None);
+                }
+                let index = u32::MAX - (key & <$key>::from(u32::MAX)) as u32;
+                (<$t>::from_bits((key >> 32) as _), Some(index))
             }
 
             #[inline(always)]
@@ -215,6 +243,7 @@ macro_rules! impl_scalar {
 impl_scalar!(
     f64,
     i64,
+    i128,
     "f64",
     1e50,
     1e-290,
@@ -248,6 +277,7 @@ impl_scalar!(
 impl_scalar!(
     f32,
     i32,
+    i64,
     "f32",
     1e8,
     1e-30,
@@ -469,5 +499,31 @@ mod tests {
             (-0.0_f32).max_non_negative(0.0).to_bits(),
             0.0_f32.to_bits()
         );
+    }
+
+    #[test]
+    fn order_keys_order_by_value_then_the_smaller_index() {
+        let pairs = [
+            (0.0_f32, 7),
+            (0.0, 3),
+            (1e-42, 9),
+            (0.5, 2),
+            (0.5, 1),
+            (2.0, 5),
+        ];
+        let keys: Vec<i64> = pairs.iter().map(|&(x, i)| x.order_key(i)).collect();
+        // Each pair ranks above the one before it.
+        for w in keys.windows(2) {
+            assert!(w[1] > w[0]);
+        }
+        assert!(keys.iter().all(|&k| k > f32::LOWEST_KEY));
+        for (&(x, i), &k) in pairs.iter().zip(&keys) {
+            assert_eq!(f32::from_order_key(k), (x, Some(i)));
+        }
+        assert_eq!(f32::from_order_key(f32::LOWEST_KEY).1, None);
+        let big = 1e300_f64.order_key(u32::MAX);
+        assert!(big > 1e299_f64.order_key(0));
+        assert_eq!(f64::from_order_key(big), (1e300, Some(u32::MAX)));
+        assert_eq!(f64::from_order_key(f64::LOWEST_KEY).1, None);
     }
 }

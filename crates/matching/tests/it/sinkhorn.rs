@@ -334,6 +334,106 @@ mod agreement {
     }
 }
 
+mod mutual_best {
+    use super::*;
+    use anchorreg_matching::hard_match::mutual_best_augmented;
+    use anchorreg_matching::sinkhorn::sinkhorn_into_with_mutual_best;
+
+    /// Scores with rows `dup_rows.1` a copy of `dup_rows.0` and column `dup_cols.1` a copy
+    /// of `dup_cols.0`: their plan entries tie exactly, so the first index must win.
+    fn tied_scores(
+        rng: &mut ChaCha8Rng,
+        m: usize,
+        n: usize,
+        dup_rows: (usize, usize),
+        dup_cols: (usize, usize),
+    ) -> Vec<f32> {
+        let mut s: Vec<f32> = (0..m * n).map(|_| rng.random_range(-4.0..4.0)).collect();
+        for i in 0..m {
+            s[i * n + dup_cols.1] = s[i * n + dup_cols.0];
+        }
+        let (a, b) = dup_rows;
+        let row: Vec<f32> = s[a * n..(a + 1) * n].to_vec();
+        s[b * n..(b + 1) * n].copy_from_slice(&row);
+        // Make the copied row's best column the copied column, with a large score, so
+        // that the ties decide matches.
+        s[a * n + dup_cols.0] = 9.0;
+        s[a * n + dup_cols.1] = 9.0;
+        s[b * n + dup_cols.0] = 9.0;
+        s[b * n + dup_cols.1] = 9.0;
+        s
+    }
+
+    #[test]
+    fn matches_equal_the_separate_scan_of_the_plan_ties_included() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        // Small (one chunk) and large (many chunks, run in parallel) problems; the
+        // duplicated rows fall in one chunk and in different chunks.
+        for (m, n, dup_rows, dup_cols, threshold) in [
+            (6, 5, (1, 4), (0, 3), 0.0),
+            (300, 280, (3, 250), (7, 200), 0.0),
+            (300, 280, (10, 11), (100, 101), 0.05),
+            (257, 1, (0, 256), (0, 0), 0.0),
+        ] {
+            let s = tied_scores(&mut rng, m, n, dup_rows, dup_cols);
+            let problem = SinkhornProblem::new(&s, m, n, 0.5);
+            let opts = SinkhornOptions::to_tolerance(1e-5, 3);
+            let plain = sinkhorn_into(&problem, &opts, Vec::new()).unwrap();
+            let (out, matches) =
+                sinkhorn_into_with_mutual_best(&problem, &opts, vec![f32::NAN; 7], threshold)
+                    .unwrap();
+            assert_eq!(out, plain, "{m} x {n}: the plan is unchanged");
+            let expected = mutual_best_augmented(&out.plan, m, n, threshold);
+            assert_eq!(matches, expected, "{m} x {n}");
+            assert!(!matches.is_empty());
+            if n > 1 {
+                // The tied pair: the first row and the first column of the copies.
+                assert!(
+                    matches
+                        .iter()
+                        .any(|&(i, j, _)| (i, j) == (dup_rows.0, dup_cols.0))
+                );
+                assert!(!matches.iter().any(|&(i, _, _)| i == dup_rows.1));
+            }
+        }
+    }
+
+    #[test]
+    fn thresholds_give_the_separate_scans_matches_and_empty_sides_the_same_error() {
+        let mut rng = ChaCha8Rng::seed_from_u64(32);
+        for (m, n) in [(0, 4), (4, 0), (0, 0), (1, 1), (40, 60)] {
+            let s: Vec<f32> = (0..m * n).map(|_| rng.random_range(-3.0..3.0)).collect();
+            let problem = SinkhornProblem::new(&s, m, n, 0.0);
+            let opts = SinkhornOptions::fixed(10);
+            if m == 0 || n == 0 {
+                let fused = sinkhorn_into_with_mutual_best(&problem, &opts, Vec::new(), 0.0);
+                let plain = sinkhorn_into(&problem, &opts, Vec::new());
+                assert_eq!(
+                    fused.unwrap_err().to_string(),
+                    plain.unwrap_err().to_string()
+                );
+                continue;
+            }
+            for threshold in [0.0, 0.3, 2.0] {
+                let (out, matches) =
+                    sinkhorn_into_with_mutual_best(&problem, &opts, Vec::new(), threshold).unwrap();
+                assert_eq!(matches, mutual_best_augmented(&out.plan, m, n, threshold));
+            }
+        }
+    }
+
+    #[test]
+    fn non_finite_scores_are_refused_as_by_the_plain_call() {
+        let mut s = vec![0.5_f32; 12];
+        s[7] = f32::NAN;
+        let problem = SinkhornProblem::new(&s, 3, 4, 0.0);
+        let opts = SinkhornOptions::fixed(5);
+        let fused = sinkhorn_into_with_mutual_best(&problem, &opts, Vec::new(), 0.0).unwrap_err();
+        let plain = sinkhorn_into(&problem, &opts, Vec::new()).unwrap_err();
+        assert_eq!(fused.to_string(), plain.to_string());
+    }
+}
+
 mod stability {
     use super::*;
 
