@@ -8,9 +8,10 @@
 
 use std::hint::black_box;
 
+use anchorreg_matching::hard_match::mutual_best_augmented;
 use anchorreg_matching::sinkhorn::{
     BackwardOptions, PlanGradient, SinkhornOptions, SinkhornProblem, sinkhorn, sinkhorn_backward,
-    sinkhorn_into, sinkhorn_log,
+    sinkhorn_into, sinkhorn_into_with_mutual_best, sinkhorn_log,
 };
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use rand::seq::SliceRandom;
@@ -62,6 +63,36 @@ fn forward(c: &mut Criterion) {
             |b, _| {
                 b.iter(|| {
                     let out = sinkhorn_into(&p32, &three, std::mem::take(&mut buffer)).unwrap();
+                    buffer = black_box(out.plan);
+                })
+            },
+        );
+        // The same, then its mutual best matches: by a second pass over the plan, and
+        // found in the pass that writes it.
+        group.bench_with_input(
+            BenchmarkId::new("f32_3_iterations_then_mutual_scan", n),
+            &n,
+            |b, _| {
+                b.iter(|| {
+                    let out = sinkhorn_into(&p32, &three, std::mem::take(&mut buffer)).unwrap();
+                    black_box(mutual_best_augmented(&out.plan, n, n, 0.0));
+                    buffer = black_box(out.plan);
+                })
+            },
+        );
+        group.bench_with_input(
+            BenchmarkId::new("f32_3_iterations_with_mutual_best", n),
+            &n,
+            |b, _| {
+                b.iter(|| {
+                    let (out, matches) = sinkhorn_into_with_mutual_best(
+                        &p32,
+                        &three,
+                        std::mem::take(&mut buffer),
+                        0.0,
+                    )
+                    .unwrap();
+                    black_box(matches);
                     buffer = black_box(out.plan);
                 })
             },

@@ -194,11 +194,15 @@ simd_kernel! {
     /// `c - 1` entries (without the slack column): each row's first largest entry into
     /// `best` as `(value, column)`, and per column the order key of its first largest
     /// entry over these rows into `keys`. Row indices fit in `u32` (the caller checks).
+    /// `spare` (as long as `keys`) is scratch: the running keys alternate between the two
+    /// buffers, because an in-place running maximum compiles to masked stores on AVX2,
+    /// which are slow on AMD Zen.
     fn finish_rows_matched<T: SinkhornScalar>(
         kc: &mut [T],
         rc: &mut [T],
         pc: &mut [T],
         keys: &mut [T::OrderKey],
+        spare: &mut [T::OrderKey],
         best: &mut [(T, usize)],
         u: &[T],
         v: &[T],
@@ -208,6 +212,8 @@ simd_kernel! {
     ) -> () {
         pc.fill(T::ZERO);
         keys.fill(T::LOWEST_KEY);
+        // Whether the running keys are in `spare` (after an odd number of inner rows).
+        let mut in_spare = false;
         for (di, ((krow, ri), bi)) in kc
             .chunks_mut(c)
             .zip(rc.iter_mut())
@@ -228,16 +234,37 @@ simd_kernel! {
             // entries), as order keys need.
             let inner = &krow[..c - 1];
             let row = i as u32;
-            for (key, x) in keys.iter_mut().zip(inner) {
-                *key = (*key).max(x.order_key(row));
+            let (from, to): (&[T::OrderKey], &mut [T::OrderKey]) =
+                if in_spare { (spare, keys) } else { (keys, spare) };
+            for ((out, key), x) in to.iter_mut().zip(from).zip(inner) {
+                let candidate = x.order_key(row);
+                *out = if candidate > *key { candidate } else { *key };
             }
-            let largest = max_of(inner);
-            *bi = inner
-                .iter()
-                .position(|x| *x == largest)
-                .map_or((largest, usize::MAX), |j| (largest, j));
+            in_spare = !in_spare;
+            *bi = (max_of(inner), usize::MAX);
+            bi.1 = first_position(inner, bi.0);
+        }
+        if in_spare {
+            keys.copy_from_slice(spare);
         }
     }
+}
+
+/// The first index of `target` in `xs` (`usize::MAX` if absent), found a lane block at a
+/// time: a branch per block instead of per entry.
+#[inline(always)]
+fn first_position<T: SinkhornScalar>(xs: &[T], target: T) -> usize {
+    let (blocks, rest) = xs.as_chunks::<16>();
+    for (b, block) in blocks.iter().enumerate() {
+        if block.iter().fold(false, |hit, x| hit | (*x == target)) {
+            if let Some(j) = block.iter().position(|x| *x == target) {
+                return b * 16 + j;
+            }
+        }
+    }
+    rest.iter()
+        .position(|x| *x == target)
+        .map_or(usize::MAX, |j| blocks.len() * 16 + j)
 }
 
 simd_kernel! {
@@ -435,13 +462,16 @@ type RowChunk<'x, T> = (
 /// A chunk of the final pass: kernel rows, row sums, column accumulator.
 type FinishChunk<'x, T> = (usize, ((&'x mut [T], &'x mut [T]), &'x mut [T]));
 /// A chunk of the final pass with the mutual best scan: kernel rows, row sums, column
-/// accumulator, column order keys, row bests.
+/// accumulator, column order keys and their spare buffer, row bests.
 type MatchedChunk<'x, T> = (
     usize,
     (
         ((&'x mut [T], &'x mut [T]), &'x mut [T]),
         (
-            &'x mut [<T as SinkhornScalar>::OrderKey],
+            (
+                &'x mut [<T as SinkhornScalar>::OrderKey],
+                &'x mut [<T as SinkhornScalar>::OrderKey],
+            ),
             &'x mut [(T, usize)],
         ),
     ),
@@ -813,16 +843,22 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
             // `n >= 1`: empty problems are refused before the iterations.
             let chunks = self.partials.len() / c;
             let mut keys = vec![T::LOWEST_KEY; chunks * n];
+            let mut spare = vec![T::LOWEST_KEY; chunks * n];
             let mut best = vec![(T::ZERO, usize::MAX); self.r];
-            let pass = |(ch, (((kc, rc), pc), (kk, bc))): MatchedChunk<'_, T>| {
-                finish_rows_matched(kc, rc, pc, kk, bc, &ur[ch * rpc..], ev, c, ch * rpc, m);
+            let pass = |(ch, (((kc, rc), pc), ((kk, ks), bc))): MatchedChunk<'_, T>| {
+                let u = &ur[ch * rpc..];
+                finish_rows_matched(kc, rc, pc, kk, ks, bc, u, ev, c, ch * rpc, m);
             };
             if self.parallel {
                 self.k
                     .par_chunks_mut(rpc * c)
                     .zip(row_sums.par_chunks_mut(rpc))
                     .zip(self.partials.par_chunks_mut(c))
-                    .zip(keys.par_chunks_mut(n).zip(best.par_chunks_mut(rpc)))
+                    .zip(
+                        keys.par_chunks_mut(n)
+                            .zip(spare.par_chunks_mut(n))
+                            .zip(best.par_chunks_mut(rpc)),
+                    )
                     .enumerate()
                     .for_each(pass);
             } else {
@@ -830,7 +866,11 @@ impl<'a, T: SinkhornScalar> State<'a, T> {
                     .chunks_mut(rpc * c)
                     .zip(row_sums.chunks_mut(rpc))
                     .zip(self.partials.chunks_mut(c))
-                    .zip(keys.chunks_mut(n).zip(best.chunks_mut(rpc)))
+                    .zip(
+                        keys.chunks_mut(n)
+                            .zip(spare.chunks_mut(n))
+                            .zip(best.chunks_mut(rpc)),
+                    )
                     .enumerate()
                     .for_each(pass);
             }

@@ -2,9 +2,10 @@
 //! Sinkhorn with slack, and the mutual best matches of the plan, which play the role of
 //! the anchors at test time.
 
-use anchorreg_matching::hard_match::mutual_best_augmented;
 use anchorreg_matching::similarity::similarity_scores;
-use anchorreg_matching::sinkhorn::{SinkhornOptions, SinkhornProblem, sinkhorn_into};
+use anchorreg_matching::sinkhorn::{
+    SinkhornOptions, SinkhornProblem, sinkhorn_into_with_mutual_best,
+};
 use tch::{Kind, Tensor};
 
 use super::RegistrarConfig;
@@ -69,17 +70,18 @@ pub(super) fn coarse_matches(
         });
     }
     let problem = SinkhornProblem::new(scores, m, n, dustbin as f32);
-    let plan = sinkhorn_into(
+    // The mutual best matches come out of the pass that writes the plan.
+    let (plan, matches) = sinkhorn_into_with_mutual_best(
         &problem,
         &SinkhornOptions::to_tolerance(COARSE_TOLERANCE, cfg.coarse_iterations.max(1)),
         std::mem::take(&mut scratch.plan),
+        cfg.match_threshold,
     )
     .map_err(RegisterError::matching("coarse sinkhorn"))?;
-    let mut matches: Vec<(usize, usize, f64)> =
-        mutual_best_augmented(&plan.plan, m, n, cfg.match_threshold)
-            .into_iter()
-            .filter(|&(r, s, _)| qi.valid[r] && qj.valid[s])
-            .collect();
+    let mut matches: Vec<(usize, usize, f64)> = matches
+        .into_iter()
+        .filter(|&(r, s, _)| qi.valid[r] && qj.valid[s])
+        .collect();
     scratch.plan = plan.plan;
     matches.sort_by(|a, b| b.2.total_cmp(&a.2));
     matches.truncate(cfg.max_matches);
