@@ -56,6 +56,8 @@
 //! - [`sinkhorn`]: the fast path, exp-domain scaling with absorption into the log duals,
 //!   stable for any score magnitude ([`fast`]); [`sinkhorn_batch`] runs many problems in
 //!   parallel ([`batch`]), [`sinkhorn_backward_batch`] their backward passes.
+//! - [`sparse::sparse_sinkhorn`]: the log-domain iterations on a sparse pattern of scores
+//!   (the dustbin row and column dense), for candidate pairs ([`sparse`]).
 //! - [`sinkhorn_backward`]: the vector-Jacobian product by implicit differentiation at the
 //!   fixed point ([`backward`]).
 
@@ -64,6 +66,7 @@ pub mod batch;
 pub mod fast;
 pub mod reference;
 pub(crate) mod scalar;
+pub mod sparse;
 
 pub use backward::{
     BackwardOptions, BackwardSolver, PlanGradient, SinkhornGradient, sinkhorn_backward,
