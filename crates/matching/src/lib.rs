@@ -6,6 +6,7 @@
 //! to its autograd graph through their vector-Jacobian products.
 
 pub mod assignment;
+pub mod candidates;
 pub mod coherence;
 pub mod error;
 pub mod hard_match;

@@ -256,10 +256,10 @@ simd_kernel! {
 fn first_position<T: SinkhornScalar>(xs: &[T], target: T) -> usize {
     let (blocks, rest) = xs.as_chunks::<16>();
     for (b, block) in blocks.iter().enumerate() {
-        if block.iter().fold(false, |hit, x| hit | (*x == target)) {
-            if let Some(j) = block.iter().position(|x| *x == target) {
-                return b * 16 + j;
-            }
+        if block.iter().fold(false, |hit, x| hit | (*x == target))
+            && let Some(j) = block.iter().position(|x| *x == target)
+        {
+            return b * 16 + j;
         }
     }
     rest.iter()

@@ -19,6 +19,7 @@
 use rayon::prelude::*;
 
 use super::fast::MutualMatches;
+use super::scalar::{max_of, simd_kernel, sum_of};
 use super::{SinkhornOptions, SinkhornScalar, marginal_violation};
 use crate::error::MatchingError;
 
@@ -127,7 +128,91 @@ fn lse<T: SinkhornScalar>(xs: impl Iterator<Item = T> + Clone) -> T {
     mx + xs.map(|x| (x - mx).exp()).fold(T::ZERO, |s, x| s + x).ln()
 }
 
-/// Rows per parallel job of the row update.
+simd_kernel! {
+    /// Row `logsumexp`s of rows `first..first + out.len()` of the stored entries shifted by
+    /// the column duals, with the dustbin column's `tail = alpha + g_n`, into `out`; returns
+    /// the largest relative violation `|exp(f_i + lse_i) - 1|` of the current iterate.
+    fn row_lse<T: SinkhornScalar>(
+        scores: &SparseScores<T>,
+        first: usize,
+        g: &[T],
+        tail: T,
+        f: &[T],
+        out: &mut [T],
+        scratch: &mut Vec<T>,
+    ) -> f64 {
+        let mut err = 0.0_f64;
+        for (k, (l, fi)) in out.iter_mut().zip(f).enumerate() {
+            let (cols, vals) = scores.row(first + k);
+            scratch.clear();
+            scratch.extend(cols.iter().zip(vals).map(|(&j, &s)| s + g[j as usize]));
+            scratch.push(tail);
+            let mx = max_of(scratch);
+            for x in scratch.iter_mut() {
+                *x = *x - mx;
+            }
+            T::exp_in_place(scratch);
+            *l = mx + sum_of(scratch).ln();
+            err = err.max(((*fi + *l).exp().to_f64() - 1.0).abs());
+        }
+        err
+    }
+}
+
+simd_kernel! {
+    /// Adds `exp(S_ij + f_i - c_j)` of every stored entry to `col_sum[j]` (`c` the column
+    /// maxima).
+    fn column_sums<T: SinkhornScalar>(
+        scores: &SparseScores<T>,
+        f: &[T],
+        col_max: &[T],
+        col_sum: &mut [T],
+        scratch: &mut Vec<T>,
+    ) -> () {
+        for (i, fi) in f.iter().enumerate().take(scores.rows) {
+            let (cols, vals) = scores.row(i);
+            scratch.clear();
+            scratch.extend(
+                cols.iter()
+                    .zip(vals)
+                    .map(|(&j, &s)| s + *fi - col_max[j as usize]),
+            );
+            T::exp_in_place(scratch);
+            for (&j, x) in cols.iter().zip(scratch.iter()) {
+                col_sum[j as usize] += *x;
+            }
+        }
+    }
+}
+
+simd_kernel! {
+    /// The plan entries `exp(S_ij + f_i + g_j)` of rows `first..` into `values` (the rows'
+    /// stored entries, in order).
+    fn plan_rows<T: SinkhornScalar>(
+        scores: &SparseScores<T>,
+        first: usize,
+        f: &[T],
+        g: &[T],
+        values: &mut [T],
+    ) -> () {
+        let base = scores.row_offsets[first];
+        let mut i = first;
+        let mut done = 0;
+        while done < values.len() {
+            let (cols, vals) = scores.row(i);
+            let out = &mut values[done..done + vals.len()];
+            for ((o, &j), &s) in out.iter_mut().zip(cols).zip(vals) {
+                *o = s + f[i] + g[j as usize];
+            }
+            T::exp_in_place(out);
+            done += vals.len();
+            i += 1;
+        }
+        debug_assert_eq!(scores.row_offsets[i] - base, done);
+    }
+}
+
+/// Rows per parallel job of the row update and the plan.
 const ROWS_PER_JOB: usize = 256;
 
 /// Sinkhorn with slack on the sparse `scores` with dustbin score `dustbin` (see the
@@ -183,23 +268,17 @@ pub fn sparse_sinkhorn<T: SinkhornScalar>(
     let mut lse_rows = vec![T::ZERO; m + 1];
     let mut col_max = vec![T::NEG_INFINITY; n];
     let mut col_sum = vec![T::ZERO; n];
+    let mut scratch = Vec::new();
     let mut iterations = options.max_iterations;
     for it in 0..options.max_iterations {
         // Row update; the row sums of the current iterate come for free.
-        let g_ref = &g;
+        let (g_ref, tail) = (&g, alpha + g[n]);
         let row_errors: Vec<f64> = lse_rows[..m]
             .par_chunks_mut(ROWS_PER_JOB)
             .zip(f[..m].par_chunks(ROWS_PER_JOB))
             .enumerate()
-            .map(|(job, (ls, fs))| {
-                let mut err = 0.0_f64;
-                for (k, (l, fi)) in ls.iter_mut().zip(fs).enumerate() {
-                    let (cols, vals) = scores.row(job * ROWS_PER_JOB + k);
-                    let entries = cols.iter().zip(vals).map(|(&j, &s)| s + g_ref[j as usize]);
-                    *l = lse(entries.chain(std::iter::once(alpha + g_ref[n])));
-                    err = err.max(((*fi + *l).exp().to_f64() - 1.0).abs());
-                }
-                err
+            .map_init(Vec::new, |scratch, (job, (ls, fs))| {
+                row_lse(scores, job * ROWS_PER_JOB, g_ref, tail, fs, ls, scratch)
             })
             .collect();
         lse_rows[m] = alpha + lse(g[..=n].iter().copied());
@@ -213,27 +292,21 @@ pub fn sparse_sinkhorn<T: SinkhornScalar>(
             *fi = -*l;
         }
         f[m] = log_n - lse_rows[m];
-        // Column update: a max pass and a sum pass scattered over the stored entries.
+        // Column update: the maxima, then the shifted sums, scattered over the stored
+        // entries.
         let dust = alpha + f[m];
         col_max.fill(dust);
         for i in 0..m {
             let (cols, vals) = scores.row(i);
             for (&j, &s) in cols.iter().zip(vals) {
-                let x = s + f[i];
                 let cm = &mut col_max[j as usize];
-                *cm = cm.max(x);
+                *cm = cm.max(s + f[i]);
             }
         }
         for (cs, cm) in col_sum.iter_mut().zip(&col_max) {
             *cs = (dust - *cm).exp();
         }
-        for i in 0..m {
-            let (cols, vals) = scores.row(i);
-            for (&j, &s) in cols.iter().zip(vals) {
-                let j = j as usize;
-                col_sum[j] += (s + f[i] - col_max[j]).exp();
-            }
-        }
+        column_sums(scores, &f, &col_max, &mut col_sum, &mut scratch);
         for j in 0..n {
             g[j] = -(col_max[j] + col_sum[j].ln());
         }
@@ -252,6 +325,18 @@ fn plan_of<T: SinkhornScalar>(
 ) -> Result<SparsePlan<T>, MatchingError> {
     let (m, n) = (scores.rows, scores.cols);
     let mut values = vec![T::ZERO; scores.values.len()];
+    // Jobs of whole rows: split `values` at the row offsets of every ROWS_PER_JOB-th row.
+    let mut jobs = Vec::new();
+    let mut rest = values.as_mut_slice();
+    for first in (0..m).step_by(ROWS_PER_JOB) {
+        let last = (first + ROWS_PER_JOB).min(m);
+        let len = scores.row_offsets[last] - scores.row_offsets[first];
+        let (job, tail) = rest.split_at_mut(len);
+        jobs.push((first, job));
+        rest = tail;
+    }
+    jobs.into_par_iter()
+        .for_each(|(first, job)| plan_rows(scores, first, &f, &g, job));
     let mut row_sums = vec![T::ZERO; m + 1];
     let mut col_sums = vec![T::ZERO; n + 1];
     let dustbin_col: Vec<T> = (0..m).map(|i| (alpha + f[i] + g[n]).exp()).collect();
@@ -261,9 +346,7 @@ fn plan_of<T: SinkhornScalar>(
         let range = scores.row_offsets[i]..scores.row_offsets[i + 1];
         let mut sum = dustbin_col[i];
         for k in range {
-            let j = scores.col_indices[k] as usize;
-            let p = (scores.values[k] + f[i] + g[j]).exp();
-            values[k] = p;
+            let (j, p) = (scores.col_indices[k] as usize, values[k]);
             sum += p;
             col_sums[j] += p;
         }

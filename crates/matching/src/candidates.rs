@@ -1,0 +1,438 @@
+//! Candidate pairs of a coarse matching that does not score every pair of cells: block
+//! means first, then the cells of the best blocks.
+//!
+//! Both descriptor grids are cut into `block x block` blocks of cells. The score of two
+//! blocks is the scaled inner product of their mean descriptors, which is the mean of the
+//! `block^4` cell scores between them:
+//!
+//! ```text
+//! B_IJ = scale * <mean_{i in I} a_i, mean_{j in J} b_j> = mean_{i in I, j in J} S_ij.
+//! ```
+//!
+//! Block `J` is a candidate of block `I` when it is among the `per_block` best blocks of
+//! `I`'s row of `B`, or `I` is among the `per_block` best of `J`'s column (so that both
+//! frames propose). A cell `i` is then scored exactly, `S_ij = scale * <a_i, b_j>`, against
+//! every cell `j` of its block's candidates, which gives the pattern of a sparse Sinkhorn
+//! ([`crate::sinkhorn::sparse`]). With 2 x 2 blocks and 16 per block, a 64 x 64 grid
+//! stores 2-4 % of the 4096^2 pairs.
+
+use faer::{MatMut, MatRef};
+use rayon::prelude::*;
+
+use crate::MatchingError;
+use crate::similarity::similarity_scores;
+use crate::sinkhorn::SinkhornScalar;
+use crate::sinkhorn::scalar::{dot, simd_kernel};
+use crate::sinkhorn::sparse::SparseScores;
+
+/// How candidate pairs are chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BlockCandidates {
+    /// Side of a block, in cells.
+    pub block: usize,
+    /// Best blocks kept per block row and per block column of `B`.
+    pub per_block: usize,
+}
+
+/// A descriptor grid: channel-major `d x (h * w)` values (cell `y * w + x` is column
+/// `y * w + x`), the layout of a `[D, h, w]` feature map.
+#[derive(Debug, Clone, Copy)]
+pub struct DescriptorGrid<'a> {
+    /// The values.
+    pub values: &'a [f32],
+    /// Grid height in cells.
+    pub height: usize,
+    /// Grid width in cells.
+    pub width: usize,
+}
+
+impl DescriptorGrid<'_> {
+    fn cells(&self) -> usize {
+        self.height * self.width
+    }
+
+    /// Block of each cell, and the cells of each block (in increasing order).
+    fn blocks(&self, side: usize) -> (Vec<u32>, Vec<Vec<u32>>) {
+        let bw = self.width.div_ceil(side);
+        let bh = self.height.div_ceil(side);
+        let mut of_cell = vec![0u32; self.cells()];
+        let mut cells = vec![Vec::with_capacity(side * side); bw * bh];
+        for y in 0..self.height {
+            for x in 0..self.width {
+                let b = (y / side) * bw + x / side;
+                of_cell[y * self.width + x] = b as u32;
+                cells[b].push((y * self.width + x) as u32);
+            }
+        }
+        (of_cell, cells)
+    }
+}
+
+/// Mean descriptor of each block, channel-major `d x blocks`.
+fn block_means(grid: &DescriptorGrid<'_>, d: usize, cells_of: &[Vec<u32>]) -> Vec<f32> {
+    let nb = cells_of.len();
+    let mut means = vec![0.0f32; d * nb];
+    let n = grid.cells();
+    for (c, row) in means.chunks_mut(nb).enumerate() {
+        let channel = &grid.values[c * n..(c + 1) * n];
+        for (mean, cells) in row.iter_mut().zip(cells_of) {
+            let sum: f32 = cells.iter().map(|&i| channel[i as usize]).sum();
+            *mean = sum / cells.len() as f32;
+        }
+    }
+    means
+}
+
+/// Indices of the `k` largest entries of `row` (all of them if `k >= row.len()`), ties to
+/// the smaller index.
+fn top_k(row: &[f32], k: usize, scratch: &mut Vec<(f32, u32)>) -> Vec<u32> {
+    scratch.clear();
+    scratch.extend(row.iter().enumerate().map(|(j, &s)| (s, j as u32)));
+    let better = |x: &(f32, u32), y: &(f32, u32)| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1));
+    if k < scratch.len() {
+        scratch.select_nth_unstable_by(k, better);
+        scratch.truncate(k);
+    }
+    scratch.iter().map(|&(_, j)| j).collect()
+}
+
+/// Row-major copy (`cells x d`) of a channel-major grid.
+fn cell_rows(values: &[f32], d: usize, cells: usize) -> Vec<f32> {
+    let mut rows = vec![0.0f32; values.len()];
+    MatMut::from_row_major_slice_mut(&mut rows, cells, d)
+        .copy_from(MatRef::from_row_major_slice(values, d, cells).transpose());
+    rows
+}
+
+simd_kernel! {
+    /// `out[k] = scale * <row, b_rows[cols[k]]>` for descriptor rows of length `d`.
+    fn candidate_dots<T: SinkhornScalar>(
+        row: &[T],
+        b_rows: &[T],
+        cols: &[u32],
+        d: usize,
+        scale: T,
+        out: &mut [T],
+    ) -> () {
+        for (o, &j) in out.iter_mut().zip(cols) {
+            let j = j as usize;
+            *o = scale * dot(row, &b_rows[j * d..(j + 1) * d]);
+        }
+    }
+}
+
+/// The candidate pattern of two descriptor grids (see the [module docs](self)) with the
+/// exact scores `scale * <a_i, b_j>` of its pairs.
+///
+/// ```
+/// use anchorreg_matching::candidates::{BlockCandidates, DescriptorGrid, candidate_scores};
+/// // 1-channel descriptors on 2 x 4 grids; each cell scores every cell of the best block.
+/// let a = [1.0_f32, 1.0, -1.0, -1.0, 1.0, 1.0, -1.0, -1.0];
+/// let b = [-1.0_f32, -1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0];
+/// let grid = |values| DescriptorGrid { values, height: 2, width: 4 };
+/// let options = BlockCandidates { block: 2, per_block: 1 };
+/// let s = candidate_scores(grid(&a), grid(&b), 1, 2.0, options)?;
+/// // Cell 0 (block 0, mean +1) and block 1 of b (cells 2, 3, 6, 7, mean +1).
+/// assert_eq!(s.row(0), (&[2, 3, 6, 7][..], &[2.0, 2.0, 2.0, 2.0][..]));
+/// # Ok::<(), anchorreg_matching::MatchingError>(())
+/// ```
+///
+/// # Errors
+/// [`MatchingError::ShapeMismatch`] for descriptor lengths that are not `d x h x w`,
+/// [`MatchingError::Empty`] for an empty grid or `d = 0`,
+/// [`MatchingError::InvalidParameter`] for a zero block side or count,
+/// [`MatchingError::NonFinite`] for a NaN or infinite descriptor value.
+pub fn candidate_scores(
+    a: DescriptorGrid<'_>,
+    b: DescriptorGrid<'_>,
+    d: usize,
+    scale: f32,
+    options: BlockCandidates,
+) -> Result<SparseScores<f32>, MatchingError> {
+    for (what, grid) in [
+        ("candidate descriptors a", &a),
+        ("candidate descriptors b", &b),
+    ] {
+        if grid.cells() == 0 || d == 0 {
+            return Err(MatchingError::Empty { what });
+        }
+        if grid.values.len() != d * grid.cells() {
+            return Err(MatchingError::ShapeMismatch {
+                what,
+                expected: format!("{d} x {} x {}", grid.height, grid.width),
+                got: format!("{} values", grid.values.len()),
+            });
+        }
+        if let Some(index) = grid.values.iter().position(|v| !v.is_finite()) {
+            return Err(MatchingError::NonFinite { what, index });
+        }
+    }
+    for (what, value) in [
+        ("candidate block side", options.block),
+        ("candidate blocks per block", options.per_block),
+    ] {
+        if value == 0 {
+            return Err(MatchingError::InvalidParameter { what, value: 0.0 });
+        }
+    }
+    let (block_of_a, cells_of_a) = a.blocks(options.block);
+    let (_, cells_of_b) = b.blocks(options.block);
+    let (na, nb) = (cells_of_a.len(), cells_of_b.len());
+    let mut block_scores = Vec::new();
+    similarity_scores(
+        &block_means(&a, d, &cells_of_a),
+        &block_means(&b, d, &cells_of_b),
+        d,
+        na,
+        nb,
+        1.0,
+        &mut block_scores,
+    )?;
+    // Both frames propose: each block row's best columns, each block column's best rows.
+    let mut proposed: Vec<Vec<u32>> = block_scores
+        .par_chunks(nb)
+        .map_init(Vec::new, |scratch, row| {
+            top_k(row, options.per_block, scratch)
+        })
+        .collect();
+    let columns = cell_rows(&block_scores, na, nb);
+    let by_column: Vec<Vec<u32>> = columns
+        .par_chunks(na)
+        .map_init(Vec::new, |scratch, col| {
+            top_k(col, options.per_block, scratch)
+        })
+        .collect();
+    for (j, rows) in by_column.iter().enumerate() {
+        for &i in rows {
+            proposed[i as usize].push(j as u32);
+        }
+    }
+    // Per block of `a`: the cells of its candidate blocks, in increasing order.
+    let candidate_cells: Vec<Vec<u32>> = proposed
+        .into_par_iter()
+        .map(|mut blocks| {
+            blocks.sort_unstable();
+            blocks.dedup();
+            let mut cells: Vec<u32> = blocks
+                .iter()
+                .flat_map(|&j| cells_of_b[j as usize].iter().copied())
+                .collect();
+            cells.sort_unstable();
+            cells
+        })
+        .collect();
+    let mut row_offsets = Vec::with_capacity(a.cells() + 1);
+    row_offsets.push(0);
+    let mut col_indices = Vec::new();
+    for &block in &block_of_a {
+        col_indices.extend_from_slice(&candidate_cells[block as usize]);
+        row_offsets.push(col_indices.len());
+    }
+    let a_rows = cell_rows(a.values, d, a.cells());
+    let b_rows = cell_rows(b.values, d, b.cells());
+    let values: Vec<f32> = (0..a.cells())
+        .into_par_iter()
+        .flat_map_iter(|i| {
+            let cols = &candidate_cells[block_of_a[i] as usize];
+            let mut out = vec![0.0f32; cols.len()];
+            candidate_dots(
+                &a_rows[i * d..(i + 1) * d],
+                &b_rows,
+                cols,
+                d,
+                scale,
+                &mut out,
+            );
+            out
+        })
+        .collect();
+    Ok(SparseScores {
+        rows: a.cells(),
+        cols: b.cells(),
+        row_offsets,
+        col_indices,
+        values,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_grid(rng: &mut ChaCha8Rng, d: usize, h: usize, w: usize) -> Vec<f32> {
+        (0..d * h * w)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect()
+    }
+
+    /// The block scores by definition: the mean of the cell scores between two blocks.
+    fn block_score(
+        a: &DescriptorGrid,
+        b: &DescriptorGrid,
+        d: usize,
+        ci: &[u32],
+        cj: &[u32],
+    ) -> f32 {
+        let (na, nb) = (a.cells(), b.cells());
+        let mut sum = 0.0;
+        for &i in ci {
+            for &j in cj {
+                sum += (0..d)
+                    .map(|c| a.values[c * na + i as usize] * b.values[c * nb + j as usize])
+                    .sum::<f32>();
+            }
+        }
+        sum / (ci.len() * cj.len()) as f32
+    }
+
+    #[test]
+    fn pattern_is_the_union_of_both_frames_best_blocks_with_exact_scores() {
+        let mut rng = ChaCha8Rng::seed_from_u64(51);
+        // Odd sides: the last block row and column are partial.
+        let (d, ha, wa, hb, wb) = (5, 7, 6, 5, 9);
+        let (va, vb) = (
+            random_grid(&mut rng, d, ha, wa),
+            random_grid(&mut rng, d, hb, wb),
+        );
+        let a = DescriptorGrid {
+            values: &va,
+            height: ha,
+            width: wa,
+        };
+        let b = DescriptorGrid {
+            values: &vb,
+            height: hb,
+            width: wb,
+        };
+        let options = BlockCandidates {
+            block: 2,
+            per_block: 3,
+        };
+        let got = candidate_scores(a, b, d, 1.5, options).unwrap();
+        got.check().unwrap();
+        let (block_of_a, cells_a) = a.blocks(2);
+        let (block_of_b, cells_b) = b.blocks(2);
+        let scores: Vec<Vec<f32>> = cells_a
+            .iter()
+            .map(|ci| {
+                cells_b
+                    .iter()
+                    .map(|cj| block_score(&a, &b, d, ci, cj))
+                    .collect()
+            })
+            .collect();
+        let rank_in = |xs: &[f32], k: usize| {
+            // Blocks strictly better than k, ties to the smaller index.
+            xs.iter()
+                .enumerate()
+                .filter(|&(j, x)| *x > xs[k] || (*x == xs[k] && j < k))
+                .count()
+        };
+        for i in 0..a.cells() {
+            let (cols, vals) = got.row(i);
+            let bi = block_of_a[i] as usize;
+            for j in 0..b.cells() {
+                let bj = block_of_b[j] as usize;
+                let column: Vec<f32> = scores.iter().map(|r| r[bj]).collect();
+                let expected = rank_in(&scores[bi], bj) < 3 || rank_in(&column, bi) < 3;
+                let at = cols.iter().position(|&c| c as usize == j);
+                assert_eq!(at.is_some(), expected, "cell {i} vs {j}");
+                if let Some(k) = at {
+                    let exact: f32 = (0..d)
+                        .map(|c| va[c * a.cells() + i] * vb[c * b.cells() + j])
+                        .sum();
+                    approx::assert_relative_eq!(vals[k], 1.5 * exact, max_relative = 1e-5);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn enough_blocks_store_every_pair() {
+        let mut rng = ChaCha8Rng::seed_from_u64(52);
+        let va = random_grid(&mut rng, 3, 4, 4);
+        let vb = random_grid(&mut rng, 3, 4, 6);
+        let a = DescriptorGrid {
+            values: &va,
+            height: 4,
+            width: 4,
+        };
+        let b = DescriptorGrid {
+            values: &vb,
+            height: 4,
+            width: 6,
+        };
+        let got = candidate_scores(
+            a,
+            b,
+            3,
+            1.0,
+            BlockCandidates {
+                block: 2,
+                per_block: 6,
+            },
+        )
+        .unwrap();
+        assert_eq!(got.values.len(), 16 * 24);
+        let mut dense = Vec::new();
+        similarity_scores(&va, &vb, 3, 16, 24, 1.0, &mut dense).unwrap();
+        for (x, y) in got.values.iter().zip(&dense) {
+            approx::assert_relative_eq!(*x, *y, max_relative = 1e-5);
+        }
+    }
+
+    #[test]
+    fn bad_grids_and_options_are_typed_errors() {
+        let v = vec![0.5f32; 2 * 3 * 3];
+        let grid = DescriptorGrid {
+            values: &v,
+            height: 3,
+            width: 3,
+        };
+        let ok = BlockCandidates {
+            block: 2,
+            per_block: 2,
+        };
+        assert!(candidate_scores(grid, grid, 2, 1.0, ok).is_ok());
+        let short = DescriptorGrid {
+            values: &v[1..],
+            ..grid
+        };
+        assert!(matches!(
+            candidate_scores(short, grid, 2, 1.0, ok),
+            Err(MatchingError::ShapeMismatch { .. })
+        ));
+        let mut nan = v.clone();
+        nan[4] = f32::NAN;
+        let bad = DescriptorGrid {
+            values: &nan,
+            ..grid
+        };
+        assert_eq!(
+            candidate_scores(grid, bad, 2, 1.0, ok).unwrap_err(),
+            MatchingError::NonFinite {
+                what: "candidate descriptors b",
+                index: 4
+            }
+        );
+        let zero = BlockCandidates {
+            block: 0,
+            per_block: 2,
+        };
+        assert!(matches!(
+            candidate_scores(grid, grid, 2, 1.0, zero),
+            Err(MatchingError::InvalidParameter { .. })
+        ));
+        let empty = DescriptorGrid {
+            values: &[],
+            height: 0,
+            width: 3,
+        };
+        assert!(matches!(
+            candidate_scores(empty, grid, 2, 1.0, ok),
+            Err(MatchingError::Empty { .. })
+        ));
+    }
+}
