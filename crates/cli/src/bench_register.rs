@@ -82,6 +82,11 @@ struct Common {
     /// default without it).
     #[arg(long)]
     max_embedding_anchors: Option<usize>,
+    /// Beyond the paper: the coarse plan over candidate pairs only, the cells of each 2 x 2
+    /// block's K best blocks by mean descriptor in the other frame (both frames propose),
+    /// with a sparse Sinkhorn; without it, the paper's all-pairs plan.
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+    coarse_blocks: Option<u64>,
 }
 
 #[derive(Args)]
@@ -138,6 +143,7 @@ fn base_config(common: &Common) -> RegistrarConfig {
         max_embedding_anchors: common
             .max_embedding_anchors
             .unwrap_or(defaults.max_embedding_anchors),
+        coarse_candidate_blocks: common.coarse_blocks.map(|k| k as usize),
         ..defaults
     }
 }

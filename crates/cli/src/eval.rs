@@ -110,6 +110,11 @@ pub struct Args {
     /// The method's row name (default: ours, untrained, or the trained method's name).
     #[arg(long)]
     name: Option<String>,
+    /// Beyond the paper: the coarse plan over candidate pairs only, the cells of each 2 x 2
+    /// block's K best blocks by mean descriptor in the other frame (both frames propose),
+    /// with a sparse Sinkhorn; without it, the paper's all-pairs plan.
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+    coarse_blocks: Option<u64>,
     /// Summaries to merge into the tables as extra rows: directories holding a
     /// `summary.json` (the classical peers' or this tool's) or the files themselves.
     #[arg(long, num_args = 1.., alias = "merge")]
@@ -318,6 +323,7 @@ pub fn run(args: Args) -> Result<()> {
             let config = RegistrarConfig {
                 image_size: args.size.unwrap_or(RegistrarConfig::default().image_size),
                 max_depth: args.max_depth,
+                coarse_candidate_blocks: args.coarse_blocks.map(|k| k as usize),
                 ..RegistrarConfig::default()
             };
             registrar = Registrar::new(net, config);

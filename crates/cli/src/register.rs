@@ -154,6 +154,11 @@ pub struct RegisterArgs {
     /// Depth beyond this range (metres) is ignored.
     #[arg(long, default_value_t = RegistrarConfig::default().max_depth)]
     max_depth: f32,
+    /// Beyond the paper: the coarse plan over candidate pairs only, the cells of each 2 x 2
+    /// block's K best blocks by mean descriptor in the other frame (both frames propose),
+    /// with a sparse Sinkhorn; without it, the paper's all-pairs plan.
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+    coarse_blocks: Option<u64>,
     /// Beyond the paper: refine the pose on both depth maps (point-to-plane ICP, coarse to
     /// fine) and the correspondences' reprojection error, kept only where it raises the
     /// clouds' overlap; the report's `refinement` says whether it was applied.
@@ -347,6 +352,7 @@ fn load_model(args: &RegisterArgs) -> Result<(Registrar, String, f64)> {
             match_term: args.refine_match_term,
             ..Default::default()
         }),
+        coarse_candidate_blocks: args.coarse_blocks.map(|k| k as usize),
         ..RegistrarConfig::default()
     };
     let (registrar, name) = match &args.checkpoint {

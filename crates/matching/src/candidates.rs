@@ -16,11 +16,10 @@
 //! ([`crate::sinkhorn::sparse`]). With 2 x 2 blocks and 16 per block, a 64 x 64 grid
 //! stores 2-4 % of the 4096^2 pairs.
 
-use faer::{MatMut, MatRef};
 use rayon::prelude::*;
 
 use crate::MatchingError;
-use crate::similarity::similarity_scores;
+use crate::similarity::{similarity_scores, transposed};
 use crate::sinkhorn::SinkhornScalar;
 use crate::sinkhorn::scalar::{dot, simd_kernel};
 use crate::sinkhorn::sparse::SparseScores;
@@ -84,39 +83,111 @@ fn block_means(grid: &DescriptorGrid<'_>, d: usize, cells_of: &[Vec<u32>]) -> Ve
 }
 
 /// Indices of the `k` largest entries of `row` (all of them if `k >= row.len()`), ties to
-/// the smaller index.
-fn top_k(row: &[f32], k: usize, scratch: &mut Vec<(f32, u32)>) -> Vec<u32> {
-    scratch.clear();
-    scratch.extend(row.iter().enumerate().map(|(j, &s)| (s, j as u32)));
-    let better = |x: &(f32, u32), y: &(f32, u32)| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1));
-    if k < scratch.len() {
-        scratch.select_nth_unstable_by(k, better);
-        scratch.truncate(k);
+/// the smaller index, in no particular order.
+///
+/// The `k` largest maxima of the row's lane blocks are `k` distinct entries, so the `k`-th
+/// largest entry is at least the `k`-th largest block maximum `t`: only the entries `>= t`
+/// of the blocks reaching `t` are collected, and the exact selection runs on those few.
+fn top_k(row: &[f32], k: usize, scratch: &mut TopKScratch) -> Vec<u32> {
+    const LANES: usize = 16;
+    if k >= row.len() {
+        return (0..row.len() as u32).collect();
     }
-    scratch.iter().map(|&(_, j)| j).collect()
+    let (blocks, rest) = row.as_chunks::<LANES>();
+    let largest = |xs: &[f32]| {
+        xs.iter()
+            .fold(f32::NEG_INFINITY, |m, &x| if x > m { x } else { m })
+    };
+    let maxima = &mut scratch.maxima;
+    maxima.clear();
+    maxima.extend(blocks.iter().map(|b| largest(b)));
+    if !rest.is_empty() {
+        maxima.push(largest(rest));
+    }
+    let order = &mut scratch.order;
+    order.clear();
+    order.extend_from_slice(maxima);
+    let threshold = if order.len() > k {
+        *order.select_nth_unstable_by(k - 1, |x, y| y.total_cmp(x)).1
+    } else {
+        f32::NEG_INFINITY
+    };
+    let kept = &mut scratch.kept;
+    kept.clear();
+    for (c, &mx) in maxima.iter().enumerate() {
+        if mx < threshold {
+            continue;
+        }
+        let first = c * LANES;
+        let block = &row[first..(first + LANES).min(row.len())];
+        for (o, &x) in block.iter().enumerate() {
+            if x >= threshold {
+                kept.push((x, (first + o) as u32));
+            }
+        }
+    }
+    let better = |x: &(f32, u32), y: &(f32, u32)| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1));
+    if kept.len() > k {
+        kept.select_nth_unstable_by(k - 1, better);
+        kept.truncate(k);
+    }
+    kept.iter().map(|&(_, j)| j).collect()
+}
+
+/// Buffers of [`top_k`], kept between rows.
+#[derive(Default)]
+struct TopKScratch {
+    maxima: Vec<f32>,
+    order: Vec<f32>,
+    kept: Vec<(f32, u32)>,
+}
+
+/// The cells of `blocks` (sorted block indices of `grid`'s `side x side` blocks), in
+/// increasing order: a block row at a time, each cell row across its blocks.
+fn cells_of_blocks(blocks: &[u32], grid: &DescriptorGrid<'_>, side: usize) -> Vec<u32> {
+    let bw = grid.width.div_ceil(side);
+    let mut cells = Vec::with_capacity(blocks.len() * side * side);
+    let mut start = 0;
+    while start < blocks.len() {
+        let by = blocks[start] as usize / bw;
+        let end = start + blocks[start..].partition_point(|&b| b as usize / bw == by);
+        for y in by * side..((by + 1) * side).min(grid.height) {
+            for &b in &blocks[start..end] {
+                let bx = b as usize % bw;
+                let row = y * grid.width;
+                let x_end = ((bx + 1) * side).min(grid.width);
+                cells.extend((row + bx * side..row + x_end).map(|c| c as u32));
+            }
+        }
+        start = end;
+    }
+    cells
 }
 
 /// Row-major copy (`cells x d`) of a channel-major grid.
 fn cell_rows(values: &[f32], d: usize, cells: usize) -> Vec<f32> {
-    let mut rows = vec![0.0f32; values.len()];
-    MatMut::from_row_major_slice_mut(&mut rows, cells, d)
-        .copy_from(MatRef::from_row_major_slice(values, d, cells).transpose());
-    rows
+    transposed(values, d, cells)
 }
 
 simd_kernel! {
-    /// `out[k] = scale * <row, b_rows[cols[k]]>` for descriptor rows of length `d`.
-    fn candidate_dots<T: SinkhornScalar>(
-        row: &[T],
+    /// `out[r][k] = scale * <rows[r], b_rows[cols[k]]>` for the descriptor rows of one
+    /// block's cells (length `d` each, `rows.len() / d` of them) against its candidate
+    /// columns: each column's row is read once for all the block's cells.
+    fn block_dots<T: SinkhornScalar>(
+        rows: &[T],
         b_rows: &[T],
         cols: &[u32],
         d: usize,
         scale: T,
         out: &mut [T],
     ) -> () {
-        for (o, &j) in out.iter_mut().zip(cols) {
+        let n = cols.len();
+        for (k, &j) in cols.iter().enumerate() {
             let j = j as usize;
-            *o = scale * dot(row, &b_rows[j * d..(j + 1) * d]);
+            let b = &b_rows[j * d..(j + 1) * d];
+            for (r, row) in rows.chunks(d).enumerate() {
+                out[r * n + k] = scale * dot(row, b);
+            }
         }
     }
 }
@@ -191,14 +262,14 @@ pub fn candidate_scores(
     // Both frames propose: each block row's best columns, each block column's best rows.
     let mut proposed: Vec<Vec<u32>> = block_scores
         .par_chunks(nb)
-        .map_init(Vec::new, |scratch, row| {
+        .map_init(TopKScratch::default, |scratch, row| {
             top_k(row, options.per_block, scratch)
         })
         .collect();
     let columns = cell_rows(&block_scores, na, nb);
     let by_column: Vec<Vec<u32>> = columns
         .par_chunks(na)
-        .map_init(Vec::new, |scratch, col| {
+        .map_init(TopKScratch::default, |scratch, col| {
             top_k(col, options.per_block, scratch)
         })
         .collect();
@@ -213,12 +284,7 @@ pub fn candidate_scores(
         .map(|mut blocks| {
             blocks.sort_unstable();
             blocks.dedup();
-            let mut cells: Vec<u32> = blocks
-                .iter()
-                .flat_map(|&j| cells_of_b[j as usize].iter().copied())
-                .collect();
-            cells.sort_unstable();
-            cells
+            cells_of_blocks(&blocks, &b, options.block)
         })
         .collect();
     let mut row_offsets = Vec::with_capacity(a.cells() + 1);
@@ -230,22 +296,28 @@ pub fn candidate_scores(
     }
     let a_rows = cell_rows(a.values, d, a.cells());
     let b_rows = cell_rows(b.values, d, b.cells());
-    let values: Vec<f32> = (0..a.cells())
-        .into_par_iter()
-        .flat_map_iter(|i| {
-            let cols = &candidate_cells[block_of_a[i] as usize];
-            let mut out = vec![0.0f32; cols.len()];
-            candidate_dots(
-                &a_rows[i * d..(i + 1) * d],
-                &b_rows,
-                cols,
-                d,
-                scale,
-                &mut out,
-            );
+    // Per block of `a`: its cells' rows gathered, then their scores against the shared
+    // candidate columns; then each cell's scores to its place in the rows.
+    let per_block: Vec<Vec<f32>> = cells_of_a
+        .par_iter()
+        .zip(&candidate_cells)
+        .map(|(cells, cols)| {
+            let rows: Vec<f32> = cells
+                .iter()
+                .flat_map(|&i| a_rows[i as usize * d..(i as usize + 1) * d].iter().copied())
+                .collect();
+            let mut out = vec![0.0f32; cells.len() * cols.len()];
+            block_dots(&rows, &b_rows, cols, d, scale, &mut out);
             out
         })
         .collect();
+    let mut values = vec![0.0f32; col_indices.len()];
+    for ((cells, cols), scores) in cells_of_a.iter().zip(&candidate_cells).zip(&per_block) {
+        for (&i, row) in cells.iter().zip(scores.chunks(cols.len().max(1))) {
+            let at = row_offsets[i as usize];
+            values[at..at + cols.len()].copy_from_slice(&row[..cols.len()]);
+        }
+    }
     Ok(SparseScores {
         rows: a.cells(),
         cols: b.cells(),
@@ -346,6 +418,34 @@ mod tests {
                     approx::assert_relative_eq!(vals[k], 1.5 * exact, max_relative = 1e-5);
                 }
             }
+        }
+    }
+
+    #[test]
+    fn top_k_equals_a_full_sort_ties_included() {
+        let mut rng = ChaCha8Rng::seed_from_u64(53);
+        let mut scratch = TopKScratch::default();
+        for (len, levels, k) in [
+            (1000, 0, 16),
+            (1000, 5, 16),
+            (37, 3, 4),
+            (40, 0, 40),
+            (5, 2, 9),
+            (17, 0, 1),
+        ] {
+            let row: Vec<f32> = (0..len)
+                .map(|_| match levels {
+                    0 => rng.random_range(-1.0..1.0),
+                    l => rng.random_range(0..l) as f32,
+                })
+                .collect();
+            let mut want: Vec<u32> = (0..len as u32).collect();
+            want.sort_by(|&x, &y| row[y as usize].total_cmp(&row[x as usize]).then(x.cmp(&y)));
+            want.truncate(k);
+            want.sort_unstable();
+            let mut got = top_k(&row, k, &mut scratch);
+            got.sort_unstable();
+            assert_eq!(got, want, "len {len}, levels {levels}, k {k}");
         }
     }
 

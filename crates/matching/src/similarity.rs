@@ -80,17 +80,27 @@ pub fn similarity_scores(
     Ok(())
 }
 
-/// The row-major `cols x rows` transpose of the row-major `rows x cols` matrix `x`, in
-/// square tiles so that reads and writes both stay within a few cache lines.
-fn transposed(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
-    const TILE: usize = 16;
+/// The row-major `cols x rows` transpose of the row-major `rows x cols` matrix `x`, a
+/// square tile at a time through a buffer, so that every output row segment is written
+/// contiguously: writing one entry per output row at a power-of-two stride (1024 x 1024)
+/// keeps a set of cache lines half-written, and was five times slower.
+pub(crate) fn transposed(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    const TILE: usize = 32;
     let mut out = vec![0.0f32; rows * cols];
+    let mut tile = [0.0f32; TILE * TILE];
     for r0 in (0..rows).step_by(TILE) {
+        let rn = (r0 + TILE).min(rows) - r0;
         for c0 in (0..cols).step_by(TILE) {
-            for r in r0..(r0 + TILE).min(rows) {
-                for c in c0..(c0 + TILE).min(cols) {
-                    out[c * rows + r] = x[r * cols + c];
+            let cn = (c0 + TILE).min(cols) - c0;
+            for r in 0..rn {
+                let source = &x[(r0 + r) * cols + c0..(r0 + r) * cols + c0 + cn];
+                for (c, v) in source.iter().enumerate() {
+                    tile[c * TILE + r] = *v;
                 }
+            }
+            for c in 0..cn {
+                let at = (c0 + c) * rows + r0;
+                out[at..at + rn].copy_from_slice(&tile[c * TILE..c * TILE + rn]);
             }
         }
     }

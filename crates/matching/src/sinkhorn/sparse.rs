@@ -160,17 +160,19 @@ simd_kernel! {
 }
 
 simd_kernel! {
-    /// Adds `exp(S_ij + f_i - c_j)` of every stored entry to `col_sum[j]` (`c` the column
-    /// maxima).
+    /// Adds `exp(S_ij + f_i - c_j)` of every stored entry of `rows` to `col_sum[j]` (`c`
+    /// the column maxima).
     fn column_sums<T: SinkhornScalar>(
         scores: &SparseScores<T>,
+        rows: std::ops::Range<usize>,
         f: &[T],
         col_max: &[T],
         col_sum: &mut [T],
         scratch: &mut Vec<T>,
     ) -> () {
-        for (i, fi) in f.iter().enumerate().take(scores.rows) {
+        for i in rows {
             let (cols, vals) = scores.row(i);
+            let fi = &f[i];
             scratch.clear();
             scratch.extend(
                 cols.iter()
@@ -214,6 +216,8 @@ simd_kernel! {
 
 /// Rows per parallel job of the row update and the plan.
 const ROWS_PER_JOB: usize = 256;
+/// Parts of the rows whose column maxima and sums are gathered in parallel.
+const COLUMN_PARTS: usize = 4;
 
 /// Sinkhorn with slack on the sparse `scores` with dustbin score `dustbin` (see the
 /// [module docs](self)).
@@ -268,7 +272,6 @@ pub fn sparse_sinkhorn<T: SinkhornScalar>(
     let mut lse_rows = vec![T::ZERO; m + 1];
     let mut col_max = vec![T::NEG_INFINITY; n];
     let mut col_sum = vec![T::ZERO; n];
-    let mut scratch = Vec::new();
     let mut iterations = options.max_iterations;
     for it in 0..options.max_iterations {
         // Row update; the row sums of the current iterate come for free.
@@ -293,20 +296,49 @@ pub fn sparse_sinkhorn<T: SinkhornScalar>(
         }
         f[m] = log_n - lse_rows[m];
         // Column update: the maxima, then the shifted sums, scattered over the stored
-        // entries.
+        // entries; a fixed split of the rows, so the sums do not depend on the threads.
         let dust = alpha + f[m];
+        let f_ref = &f;
+        let parts: Vec<Vec<T>> = (0..COLUMN_PARTS)
+            .into_par_iter()
+            .map(|part| {
+                let rows = part * m / COLUMN_PARTS..(part + 1) * m / COLUMN_PARTS;
+                let mut cm = vec![dust; n];
+                for i in rows {
+                    let (cols, vals) = scores.row(i);
+                    for (&j, &s) in cols.iter().zip(vals) {
+                        let x = s + f_ref[i];
+                        let c = &mut cm[j as usize];
+                        *c = if x > *c { x } else { *c };
+                    }
+                }
+                cm
+            })
+            .collect();
         col_max.fill(dust);
-        for i in 0..m {
-            let (cols, vals) = scores.row(i);
-            for (&j, &s) in cols.iter().zip(vals) {
-                let cm = &mut col_max[j as usize];
-                *cm = cm.max(s + f[i]);
+        for cm in &parts {
+            for (c, x) in col_max.iter_mut().zip(cm) {
+                *c = c.max(*x);
             }
         }
+        let col_max_ref = &col_max;
+        let sums: Vec<Vec<T>> = (0..COLUMN_PARTS)
+            .into_par_iter()
+            .map_init(Vec::new, |scratch, part| {
+                let rows = part * m / COLUMN_PARTS..(part + 1) * m / COLUMN_PARTS;
+                let mut cs = vec![T::ZERO; n];
+                column_sums(scores, rows, f_ref, col_max_ref, &mut cs, scratch);
+                cs
+            })
+            .collect();
         for (cs, cm) in col_sum.iter_mut().zip(&col_max) {
             *cs = (dust - *cm).exp();
         }
-        column_sums(scores, &f, &col_max, &mut col_sum, &mut scratch);
+        for part in &sums {
+            for (c, x) in col_sum.iter_mut().zip(part) {
+                *c += *x;
+            }
+        }
         for j in 0..n {
             g[j] = -(col_max[j] + col_sum[j].ln());
         }

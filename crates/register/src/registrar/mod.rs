@@ -112,6 +112,12 @@ pub struct RegistrarConfig {
     /// default) is the paper's path.
     #[serde(default)]
     pub refine: Option<DenseRefinement>,
+    /// Beyond the paper: the coarse plan only over candidate pairs, the cells of each 2 x 2
+    /// block's this many best blocks in the other frame by mean descriptor (both frames
+    /// propose; [`anchorreg_matching::candidates`]), with a sparse Sinkhorn. `None` (the
+    /// default) is the paper's all-pairs plan.
+    #[serde(default)]
+    pub coarse_candidate_blocks: Option<usize>,
 }
 
 /// The default model's pose-update form.
@@ -142,6 +148,7 @@ impl Default for RegistrarConfig {
             robust_iterations: 3,
             pose_update: default_pose_update(),
             refine: None,
+            coarse_candidate_blocks: None,
         }
     }
 }
