@@ -19,7 +19,9 @@
 use rayon::prelude::*;
 
 use crate::MatchingError;
-use crate::similarity::{similarity_scores, transposed};
+use faer::{Accum, MatMut, MatRef, Par};
+
+use crate::similarity::transposed;
 use crate::sinkhorn::SinkhornScalar;
 use crate::sinkhorn::scalar::{dot, simd_kernel};
 use crate::sinkhorn::sparse::SparseScores;
@@ -33,8 +35,8 @@ pub struct BlockCandidates {
     pub per_block: usize,
 }
 
-/// A descriptor grid: channel-major `d x (h * w)` values (cell `y * w + x` is column
-/// `y * w + x`), the layout of a `[D, h, w]` feature map.
+/// A descriptor grid: row-major `(h * w) x d` values, the descriptor of cell `y * w + x`
+/// in row `y * w + x` (the layout of a `[h, w, D]` feature map).
 #[derive(Debug, Clone, Copy)]
 pub struct DescriptorGrid<'a> {
     /// The values.
@@ -67,19 +69,45 @@ impl DescriptorGrid<'_> {
     }
 }
 
-/// Mean descriptor of each block, channel-major `d x blocks`.
+/// Mean descriptor of each block, row-major `blocks x d`.
 fn block_means(grid: &DescriptorGrid<'_>, d: usize, cells_of: &[Vec<u32>]) -> Vec<f32> {
-    let nb = cells_of.len();
-    let mut means = vec![0.0f32; d * nb];
-    let n = grid.cells();
-    for (c, row) in means.chunks_mut(nb).enumerate() {
-        let channel = &grid.values[c * n..(c + 1) * n];
-        for (mean, cells) in row.iter_mut().zip(cells_of) {
-            let sum: f32 = cells.iter().map(|&i| channel[i as usize]).sum();
-            *mean = sum / cells.len() as f32;
+    let mut means = vec![0.0f32; d * cells_of.len()];
+    for (mean, cells) in means.chunks_mut(d).zip(cells_of) {
+        for &i in cells {
+            let row = &grid.values[i as usize * d..(i as usize + 1) * d];
+            for (m, x) in mean.iter_mut().zip(row) {
+                *m += *x;
+            }
+        }
+        let inv = 1.0 / cells.len() as f32;
+        for m in mean.iter_mut() {
+            *m *= inv;
         }
     }
     means
+}
+
+/// `out = scale * A B^T` for row-major `A` (`m x d`) and `B` (`n x d`), row blocks of the
+/// product in parallel.
+fn scores_of_rows(a: &[f32], b: &[f32], d: usize, scale: f32) -> Vec<f32> {
+    const ROWS_PER_JOB: usize = 64;
+    let (m, n) = (a.len() / d, b.len() / d);
+    let mut out = vec![0.0f32; m * n];
+    let b = MatRef::from_row_major_slice(b, n, d);
+    out.par_chunks_mut(ROWS_PER_JOB * n)
+        .zip(a.par_chunks(ROWS_PER_JOB * d))
+        .for_each(|(rows, a_rows)| {
+            let count = a_rows.len() / d;
+            faer::linalg::matmul::matmul(
+                MatMut::from_row_major_slice_mut(rows, count, n),
+                Accum::Replace,
+                MatRef::from_row_major_slice(a_rows, count, d),
+                b.transpose(),
+                scale,
+                Par::Seq,
+            );
+        });
+    out
 }
 
 /// Indices of the `k` largest entries of `row` (all of them if `k >= row.len()`), ties to
@@ -164,15 +192,11 @@ fn cells_of_blocks(blocks: &[u32], grid: &DescriptorGrid<'_>, side: usize) -> Ve
     cells
 }
 
-/// Row-major copy (`cells x d`) of a channel-major grid.
-fn cell_rows(values: &[f32], d: usize, cells: usize) -> Vec<f32> {
-    transposed(values, d, cells)
-}
-
 simd_kernel! {
     /// `out[r][k] = scale * <rows[r], b_rows[cols[k]]>` for the descriptor rows of one
     /// block's cells (length `d` each, `rows.len() / d` of them) against its candidate
-    /// columns: each column's row is read once for all the block's cells.
+    /// columns: each column's row is read once for all the block's cells, and four rows
+    /// at a time keep four independent accumulations in flight.
     fn block_dots<T: SinkhornScalar>(
         rows: &[T],
         b_rows: &[T],
@@ -182,14 +206,50 @@ simd_kernel! {
         out: &mut [T],
     ) -> () {
         let n = cols.len();
+        let count = rows.len() / d;
         for (k, &j) in cols.iter().enumerate() {
             let j = j as usize;
             let b = &b_rows[j * d..(j + 1) * d];
-            for (r, row) in rows.chunks(d).enumerate() {
-                out[r * n + k] = scale * dot(row, b);
+            let mut r = 0;
+            while r + 4 <= count {
+                let group = &rows[r * d..(r + 4) * d];
+                let sums = dot4(group, b, d);
+                for (q, s) in sums.iter().enumerate() {
+                    out[(r + q) * n + k] = scale * *s;
+                }
+                r += 4;
+            }
+            while r < count {
+                out[r * n + k] = scale * dot(&rows[r * d..(r + 1) * d], b);
+                r += 1;
             }
         }
     }
+}
+
+/// The dot products of four consecutive rows of length `d` in `group` with `b`.
+#[inline(always)]
+fn dot4<T: SinkhornScalar>(group: &[T], b: &[T], d: usize) -> [T; 4] {
+    const LANES: usize = 8;
+    let rows: [&[T]; 4] = core::array::from_fn(|q| &group[q * d..(q + 1) * d]);
+    let mut acc = [[T::ZERO; LANES]; 4];
+    let full = d / LANES * LANES;
+    for base in (0..full).step_by(LANES) {
+        let y = &b[base..base + LANES];
+        for (a, row) in acc.iter_mut().zip(&rows) {
+            let x = &row[base..base + LANES];
+            for l in 0..LANES {
+                a[l] += x[l] * y[l];
+            }
+        }
+    }
+    core::array::from_fn(|q| {
+        let tail = rows[q][full..]
+            .iter()
+            .zip(&b[full..])
+            .fold(T::ZERO, |s, (x, y)| s + *x * *y);
+        acc[q].iter().fold(tail, |s, x| s + *x)
+    })
 }
 
 /// The candidate pattern of two descriptor grids (see the [module docs](self)) with the
@@ -249,16 +309,12 @@ pub fn candidate_scores(
     let (block_of_a, cells_of_a) = a.blocks(options.block);
     let (_, cells_of_b) = b.blocks(options.block);
     let (na, nb) = (cells_of_a.len(), cells_of_b.len());
-    let mut block_scores = Vec::new();
-    similarity_scores(
+    let block_scores = scores_of_rows(
         &block_means(&a, d, &cells_of_a),
         &block_means(&b, d, &cells_of_b),
         d,
-        na,
-        nb,
         1.0,
-        &mut block_scores,
-    )?;
+    );
     // Both frames propose: each block row's best columns, each block column's best rows.
     let mut proposed: Vec<Vec<u32>> = block_scores
         .par_chunks(nb)
@@ -266,7 +322,7 @@ pub fn candidate_scores(
             top_k(row, options.per_block, scratch)
         })
         .collect();
-    let columns = cell_rows(&block_scores, na, nb);
+    let columns = transposed(&block_scores, na, nb);
     let by_column: Vec<Vec<u32>> = columns
         .par_chunks(na)
         .map_init(TopKScratch::default, |scratch, col| {
@@ -294,8 +350,7 @@ pub fn candidate_scores(
         col_indices.extend_from_slice(&candidate_cells[block as usize]);
         row_offsets.push(col_indices.len());
     }
-    let a_rows = cell_rows(a.values, d, a.cells());
-    let b_rows = cell_rows(b.values, d, b.cells());
+    let (a_rows, b_rows) = (a.values, b.values);
     // Per block of `a`: its cells' rows gathered, then their scores against the shared
     // candidate columns; then each cell's scores to its place in the rows.
     let per_block: Vec<Vec<f32>> = cells_of_a
@@ -307,7 +362,7 @@ pub fn candidate_scores(
                 .flat_map(|&i| a_rows[i as usize * d..(i as usize + 1) * d].iter().copied())
                 .collect();
             let mut out = vec![0.0f32; cells.len() * cols.len()];
-            block_dots(&rows, &b_rows, cols, d, scale, &mut out);
+            block_dots(&rows, b_rows, cols, d, scale, &mut out);
             out
         })
         .collect();
@@ -339,6 +394,11 @@ mod tests {
             .collect()
     }
 
+    /// `<a_i, b_j>` of row-major descriptors, term by term.
+    fn exact(a: &[f32], b: &[f32], d: usize, i: usize, j: usize) -> f32 {
+        (0..d).map(|c| a[i * d + c] * b[j * d + c]).sum()
+    }
+
     /// The block scores by definition: the mean of the cell scores between two blocks.
     fn block_score(
         a: &DescriptorGrid,
@@ -347,13 +407,10 @@ mod tests {
         ci: &[u32],
         cj: &[u32],
     ) -> f32 {
-        let (na, nb) = (a.cells(), b.cells());
         let mut sum = 0.0;
         for &i in ci {
             for &j in cj {
-                sum += (0..d)
-                    .map(|c| a.values[c * na + i as usize] * b.values[c * nb + j as usize])
-                    .sum::<f32>();
+                sum += exact(a.values, b.values, d, i as usize, j as usize);
             }
         }
         sum / (ci.len() * cj.len()) as f32
@@ -362,8 +419,9 @@ mod tests {
     #[test]
     fn pattern_is_the_union_of_both_frames_best_blocks_with_exact_scores() {
         let mut rng = ChaCha8Rng::seed_from_u64(51);
-        // Odd sides: the last block row and column are partial.
-        let (d, ha, wa, hb, wb) = (5, 7, 6, 5, 9);
+        // Odd sides: the last block row and column are partial; 13 channels run the
+        // lane loop and its tail.
+        let (d, ha, wa, hb, wb) = (13, 7, 6, 5, 9);
         let (va, vb) = (
             random_grid(&mut rng, d, ha, wa),
             random_grid(&mut rng, d, hb, wb),
@@ -412,10 +470,8 @@ mod tests {
                 let at = cols.iter().position(|&c| c as usize == j);
                 assert_eq!(at.is_some(), expected, "cell {i} vs {j}");
                 if let Some(k) = at {
-                    let exact: f32 = (0..d)
-                        .map(|c| va[c * a.cells() + i] * vb[c * b.cells() + j])
-                        .sum();
-                    approx::assert_relative_eq!(vals[k], 1.5 * exact, max_relative = 1e-5);
+                    let want = 1.5 * exact(&va, &vb, d, i, j);
+                    approx::assert_relative_eq!(vals[k], want, epsilon = 1e-5, max_relative = 1e-5);
                 }
             }
         }
@@ -476,10 +532,9 @@ mod tests {
         )
         .unwrap();
         assert_eq!(got.values.len(), 16 * 24);
-        let mut dense = Vec::new();
-        similarity_scores(&va, &vb, 3, 16, 24, 1.0, &mut dense).unwrap();
-        for (x, y) in got.values.iter().zip(&dense) {
-            approx::assert_relative_eq!(*x, *y, max_relative = 1e-5);
+        for (k, x) in got.values.iter().enumerate() {
+            let (i, j) = (k / 24, k % 24);
+            approx::assert_relative_eq!(*x, exact(&va, &vb, 3, i, j), max_relative = 1e-5);
         }
     }
 

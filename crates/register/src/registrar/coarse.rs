@@ -42,19 +42,8 @@ pub(super) fn coarse_matches(
 ) -> Result<Vec<(usize, usize, f64)>, RegisterError> {
     let size = descriptors.size();
     let (d, cells) = (size[1], size[2] * size[3]);
-    // Only the descriptors (2 x D x cells) cross to the host; the m x n scores are written
-    // straight into the buffer the Sinkhorn reads.
-    let host = Vec::<f32>::try_from(
-        descriptors
-            .to_device(tch::Device::Cpu)
-            .to_kind(Kind::Float)
-            .contiguous()
-            .view([-1]),
-    )
-    .map_err(RegisterError::torch("coarse descriptors to host"))?;
     let cells = usize::try_from(cells).unwrap_or(0);
     let d = usize::try_from(d).unwrap_or(0);
-    let (frame_i, frame_j) = host.split_at(d * cells);
     let (m, n) = (qi.points.len(), qj.points.len());
     if (m, n) != (cells, cells) {
         return Err(RegisterError::Data {
@@ -68,6 +57,9 @@ pub(super) fn coarse_matches(
                 usize::try_from(size[2]).unwrap_or(0),
                 usize::try_from(size[3]).unwrap_or(0),
             );
+            // The candidates read each cell's descriptor as a row: [2, h, w, D].
+            let rows = to_host(&descriptors.permute([0, 2, 3, 1]))?;
+            let (frame_i, frame_j) = rows.split_at(d * cells);
             let grid = |values| DescriptorGrid {
                 values,
                 height: h,
@@ -88,17 +80,23 @@ pub(super) fn coarse_matches(
                 .map_err(RegisterError::matching("coarse sparse sinkhorn"))?;
             sparse_mutual_best(&sparse, &plan, cfg.match_threshold)
         }
-        None => dense_mutual_best(
-            scratch,
-            frame_i,
-            frame_j,
-            d,
-            cells,
-            temperature,
-            dustbin,
-            &options,
-            cfg.match_threshold,
-        )?,
+        None => {
+            // Only the descriptors (2 x D x cells) cross to the host; the m x n scores
+            // are written straight into the buffer the Sinkhorn reads.
+            let host = to_host(descriptors)?;
+            let (frame_i, frame_j) = host.split_at(d * cells);
+            dense_mutual_best(
+                scratch,
+                frame_i,
+                frame_j,
+                d,
+                cells,
+                temperature,
+                dustbin,
+                &options,
+                cfg.match_threshold,
+            )?
+        }
     };
     let mut matches: Vec<(usize, usize, f64)> = matches
         .into_iter()
@@ -107,6 +105,18 @@ pub(super) fn coarse_matches(
     matches.sort_by(|a, b| b.2.total_cmp(&a.2));
     matches.truncate(cfg.max_matches);
     Ok(matches)
+}
+
+/// The values of `tensor` on the host, in its logical order, as `f32`.
+fn to_host(tensor: &Tensor) -> Result<Vec<f32>, RegisterError> {
+    Vec::<f32>::try_from(
+        tensor
+            .to_device(tch::Device::Cpu)
+            .to_kind(Kind::Float)
+            .contiguous()
+            .view([-1]),
+    )
+    .map_err(RegisterError::torch("coarse descriptors to host"))
 }
 
 /// The all-pairs plan's mutual best matches (the paper's coarse matching), the scores
