@@ -24,7 +24,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use crate::similarity::transposed;
 use crate::sinkhorn::SinkhornScalar;
 use crate::sinkhorn::scalar::{dot, simd_kernel};
-use crate::sinkhorn::sparse::{BlockTail, SparseScores};
+use crate::sinkhorn::sparse::SparseScores;
 
 /// How candidate pairs are chosen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -262,7 +262,7 @@ fn dot4<T: SinkhornScalar>(group: &[T], b: &[T], d: usize) -> [T; 4] {
 /// let b = [-1.0_f32, -1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0];
 /// let grid = |values| DescriptorGrid { values, height: 2, width: 4 };
 /// let options = BlockCandidates { block: 2, per_block: 1 };
-/// let s = candidate_scores(grid(&a), grid(&b), 1, 2.0, options)?.scores;
+/// let s = candidate_scores(grid(&a), grid(&b), 1, 2.0, options)?;
 /// // Cell 0 (block 0, mean +1) and block 1 of b (cells 2, 3, 6, 7, mean +1).
 /// assert_eq!(s.row(0), (&[2, 3, 6, 7][..], &[2.0, 2.0, 2.0, 2.0][..]));
 /// # Ok::<(), anchorreg_matching::MatchingError>(())
@@ -279,7 +279,7 @@ pub fn candidate_scores(
     d: usize,
     scale: f32,
     options: BlockCandidates,
-) -> Result<Candidates, MatchingError> {
+) -> Result<SparseScores<f32>, MatchingError> {
     for (what, grid) in [
         ("candidate descriptors a", &a),
         ("candidate descriptors b", &b),
@@ -307,7 +307,7 @@ pub fn candidate_scores(
         }
     }
     let (block_of_a, cells_of_a) = a.blocks(options.block);
-    let (block_of_b, cells_of_b) = b.blocks(options.block);
+    let (_, cells_of_b) = b.blocks(options.block);
     let (na, nb) = (cells_of_a.len(), cells_of_b.len());
     let block_scores = scores_of_rows(
         &block_means(&a, d, &cells_of_a),
@@ -335,21 +335,14 @@ pub fn candidate_scores(
         }
     }
     // Per block of `a`: the cells of its candidate blocks, in increasing order.
-    for blocks in proposed.iter_mut() {
-        blocks.sort_unstable();
-        blocks.dedup();
-    }
     let candidate_cells: Vec<Vec<u32>> = proposed
-        .par_iter()
-        .map(|blocks| cells_of_blocks(blocks, &b, options.block))
+        .into_par_iter()
+        .map(|mut blocks| {
+            blocks.sort_unstable();
+            blocks.dedup();
+            cells_of_blocks(&blocks, &b, options.block)
+        })
         .collect();
-    // The scores outside: the block scores of the pairs not proposed.
-    let mut outside: Vec<f32> = block_scores.iter().map(|s| scale * s).collect();
-    for (row, blocks) in outside.chunks_mut(nb).zip(&proposed) {
-        for &j in blocks {
-            row[j as usize] = f32::NEG_INFINITY;
-        }
-    }
     let mut row_offsets = Vec::with_capacity(a.cells() + 1);
     row_offsets.push(0);
     let mut col_indices = Vec::new();
@@ -380,31 +373,13 @@ pub fn candidate_scores(
             values[at..at + cols.len()].copy_from_slice(&row[..cols.len()]);
         }
     }
-    let scores = SparseScores {
+    Ok(SparseScores {
         rows: a.cells(),
         cols: b.cells(),
         row_offsets,
         col_indices,
         values,
-    };
-    let tail = BlockTail {
-        row_block: block_of_a,
-        col_block: block_of_b,
-        row_blocks: na,
-        col_blocks: nb,
-        outside,
-    };
-    Ok(Candidates { scores, tail })
-}
-
-/// The candidate pattern with its exact scores, and the block scores outside it (for
-/// [`crate::sinkhorn::sparse::sparse_sinkhorn_with_tail`]).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Candidates {
-    /// The candidate pairs and their scores.
-    pub scores: SparseScores<f32>,
-    /// The scaled block scores of the block pairs not proposed (`-inf` for proposed ones).
-    pub tail: BlockTail<f32>,
+    })
 }
 
 #[cfg(test)]
@@ -465,7 +440,7 @@ mod tests {
             block: 2,
             per_block: 3,
         };
-        let Candidates { scores: got, tail } = candidate_scores(a, b, d, 1.5, options).unwrap();
+        let got = candidate_scores(a, b, d, 1.5, options).unwrap();
         got.check().unwrap();
         let (block_of_a, cells_a) = a.blocks(2);
         let (block_of_b, cells_b) = b.blocks(2);
@@ -497,13 +472,6 @@ mod tests {
                 if let Some(k) = at {
                     let want = 1.5 * exact(&va, &vb, d, i, j);
                     approx::assert_relative_eq!(vals[k], want, epsilon = 1e-5, max_relative = 1e-5);
-                }
-                // The tail holds the scaled block score exactly where the pair is not stored.
-                let outside = tail.outside[bi * tail.col_blocks + bj];
-                if expected {
-                    assert_eq!(outside, f32::NEG_INFINITY);
-                } else {
-                    approx::assert_relative_eq!(outside, 1.5 * scores[bi][bj], max_relative = 1e-5);
                 }
             }
         }
@@ -562,8 +530,7 @@ mod tests {
                 per_block: 6,
             },
         )
-        .unwrap()
-        .scores;
+        .unwrap();
         assert_eq!(got.values.len(), 16 * 24);
         for (k, x) in got.values.iter().enumerate() {
             let (i, j) = (k / 24, k % 24);

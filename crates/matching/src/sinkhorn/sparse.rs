@@ -99,167 +99,6 @@ impl<T: SinkhornScalar> SparseScores<T> {
     }
 }
 
-/// The scores outside a sparse pattern, constant over blocks of cells: entry `(i, j)`
-/// outside the pattern scores `outside[I(i), J(j)]`, the rows and columns grouped into
-/// blocks `I(i) = row_block[i]`, `J(j) = col_block[j]`. The pattern must be a union of
-/// whole block pairs: a block pair in the pattern holds `-inf` here, and all its cell
-/// pairs are stored; one outside has none stored. With a tail the problem is the dense one on these scores, and
-/// an iteration costs a `logsumexp` per block pair beside the stored entries':
-///
-/// ```text
-/// T_I = logsumexp_J (outside_IJ + logsumexp_{j in J} g_j)    (added to row i's, I = I(i))
-/// ```
-///
-/// and the same over the columns.
-#[derive(Debug, Clone, PartialEq)]
-pub struct BlockTail<T> {
-    /// Block of each row (`m` entries, below `row_blocks`).
-    pub row_block: Vec<u32>,
-    /// Block of each column (`n` entries, below `col_blocks`).
-    pub col_block: Vec<u32>,
-    /// Row blocks.
-    pub row_blocks: usize,
-    /// Column blocks.
-    pub col_blocks: usize,
-    /// Row-major `row_blocks x col_blocks` scores outside the pattern, `-inf` where none.
-    pub outside: Vec<T>,
-}
-
-impl<T: SinkhornScalar> BlockTail<T> {
-    /// Checks the shapes against `scores`, the block indices, and that no score is NaN
-    /// or `+inf`.
-    fn check(&self, scores: &SparseScores<T>) -> Result<(), MatchingError> {
-        let shapes_fit = self.row_block.len() == scores.rows
-            && self.col_block.len() == scores.cols
-            && self.outside.len() == self.row_blocks * self.col_blocks;
-        if !shapes_fit {
-            return Err(MatchingError::ShapeMismatch {
-                what: "sparse sinkhorn block tail",
-                expected: format!(
-                    "{} row blocks, {} column blocks, {} x {} scores",
-                    scores.rows, scores.cols, self.row_blocks, self.col_blocks
-                ),
-                got: format!(
-                    "{}, {}, {}",
-                    self.row_block.len(),
-                    self.col_block.len(),
-                    self.outside.len()
-                ),
-            });
-        }
-        for (what, blocks, len) in [
-            (
-                "sparse sinkhorn row block",
-                &self.row_block,
-                self.row_blocks,
-            ),
-            (
-                "sparse sinkhorn column block",
-                &self.col_block,
-                self.col_blocks,
-            ),
-        ] {
-            if let Some(&b) = blocks.iter().find(|&&b| b as usize >= len) {
-                return Err(MatchingError::IndexOutOfRange {
-                    what,
-                    index: b as usize,
-                    len,
-                });
-            }
-        }
-        match self
-            .outside
-            .iter()
-            .position(|v| !(v.is_finite() || *v == T::NEG_INFINITY))
-        {
-            Some(index) => Err(MatchingError::NonFinite {
-                what: "sparse sinkhorn block tail scores",
-                index,
-            }),
-            None => Ok(()),
-        }
-    }
-}
-
-simd_kernel! {
-    /// `out[r] = logsumexp_c (scores[r][c] + duals[c])` for the rows of a row-major
-    /// matrix with `duals.len()` columns (`-inf` for a row of `-inf`).
-    fn lse_rows_plus<T: SinkhornScalar>(
-        scores: &[T],
-        duals: &[T],
-        out: &mut [T],
-        scratch: &mut Vec<T>,
-    ) -> () {
-        let c = duals.len();
-        for (row, o) in scores.chunks(c).zip(out.iter_mut()) {
-            scratch.clear();
-            scratch.extend(row.iter().zip(duals).map(|(s, g)| *s + *g));
-            let mx = max_of(scratch);
-            if mx == T::NEG_INFINITY {
-                *o = mx;
-                continue;
-            }
-            for x in scratch.iter_mut() {
-                *x = *x - mx;
-            }
-            T::exp_in_place(scratch);
-            *o = mx + sum_of(scratch).ln();
-        }
-    }
-}
-
-/// `logsumexp` of two values.
-fn lse2<T: SinkhornScalar>(x: T, y: T) -> T {
-    let mx = if x > y { x } else { y };
-    if mx == T::NEG_INFINITY {
-        return mx;
-    }
-    mx + ((x - mx).exp() + (y - mx).exp()).ln()
-}
-
-/// Per entry `e` of `blocks` (the block of each row, or column): the tail term
-/// `logsumexp_K (outside[blocks[e]][K] + logsumexp_{k in K} duals_k)` of the other side's
-/// duals grouped by `other_block` (`outside` row-major with one row per block of
-/// `blocks`).
-fn block_tail_terms<T: SinkhornScalar>(
-    outside: &[T],
-    blocks: &[u32],
-    own_blocks: usize,
-    duals: &[T],
-    other_block: &[u32],
-    other_blocks: usize,
-) -> Vec<T> {
-    // Block logsumexp of the duals: maxima, then shifted sums.
-    let mut mx = vec![T::NEG_INFINITY; other_blocks];
-    for (d, &b) in duals.iter().zip(other_block) {
-        let m = &mut mx[b as usize];
-        *m = m.max(*d);
-    }
-    let mut sums = vec![T::ZERO; other_blocks];
-    for (d, &b) in duals.iter().zip(other_block) {
-        sums[b as usize] += (*d - mx[b as usize]).exp();
-    }
-    let grouped: Vec<T> = mx
-        .iter()
-        .zip(&sums)
-        .map(|(m, s)| {
-            if *s > T::ZERO {
-                *m + s.ln()
-            } else {
-                T::NEG_INFINITY
-            }
-        })
-        .collect();
-    let mut per_block = vec![T::ZERO; own_blocks];
-    per_block
-        .par_chunks_mut(64)
-        .zip(outside.par_chunks(64 * other_blocks))
-        .for_each_init(Vec::new, |scratch, (out, rows)| {
-            lse_rows_plus(rows, &grouped, out, scratch)
-        });
-    blocks.iter().map(|&b| per_block[b as usize]).collect()
-}
-
 /// The plan of a sparse problem: its stored entries, the dustbin column and row, the log
 /// duals and the stopping state.
 #[derive(Debug, Clone, PartialEq)]
@@ -291,24 +130,23 @@ fn lse<T: SinkhornScalar>(xs: impl Iterator<Item = T> + Clone) -> T {
 
 simd_kernel! {
     /// Row `logsumexp`s of rows `first..first + out.len()` of the stored entries shifted by
-    /// the column duals, with each row's `extra` term (the dustbin column's, and the block
-    /// tail's) into `out`; returns the largest relative violation `|exp(f_i + lse_i) - 1|`
-    /// of the current iterate.
+    /// the column duals, with the dustbin column's `tail = alpha + g_n`, into `out`; returns
+    /// the largest relative violation `|exp(f_i + lse_i) - 1|` of the current iterate.
     fn row_lse<T: SinkhornScalar>(
         scores: &SparseScores<T>,
         first: usize,
         g: &[T],
-        extra: &[T],
+        tail: T,
         f: &[T],
         out: &mut [T],
         scratch: &mut Vec<T>,
     ) -> f64 {
         let mut err = 0.0_f64;
-        for (k, ((l, fi), tail)) in out.iter_mut().zip(f).zip(extra).enumerate() {
+        for (k, (l, fi)) in out.iter_mut().zip(f).enumerate() {
             let (cols, vals) = scores.row(first + k);
             scratch.clear();
             scratch.extend(cols.iter().zip(vals).map(|(&j, &s)| s + g[j as usize]));
-            scratch.push(*tail);
+            scratch.push(tail);
             let mx = max_of(scratch);
             for x in scratch.iter_mut() {
                 *x = *x - mx;
@@ -413,28 +251,7 @@ pub fn sparse_sinkhorn<T: SinkhornScalar>(
     dustbin: T,
     options: &SinkhornOptions,
 ) -> Result<SparsePlan<T>, MatchingError> {
-    sparse_sinkhorn_with_tail(scores, None, dustbin, options)
-}
-
-/// [`sparse_sinkhorn`] on the dense problem whose entries outside the pattern score as
-/// `tail` says (see [`BlockTail`]); the plan's stored entries are those of the pattern,
-/// and its marginal error counts the tail's mass.
-///
-/// # Errors
-/// Those of [`sparse_sinkhorn`]; [`MatchingError::ShapeMismatch`],
-/// [`MatchingError::IndexOutOfRange`] or [`MatchingError::NonFinite`] for a tail that
-/// does not fit the scores or holds NaN or `+inf`.
-pub fn sparse_sinkhorn_with_tail<T: SinkhornScalar>(
-    scores: &SparseScores<T>,
-    tail: Option<&BlockTail<T>>,
-    dustbin: T,
-    options: &SinkhornOptions,
-) -> Result<SparsePlan<T>, MatchingError> {
     scores.check()?;
-    if let Some(tail) = tail {
-        tail.check(scores)?;
-    }
-    let outside_t = tail.map(|t| transposed_of(&t.outside, t.row_blocks, t.col_blocks));
     if options.max_iterations == 0 || !(options.tolerance >= 0.0 && options.tolerance.is_finite()) {
         return Err(MatchingError::InvalidParameter {
             what: "sparse sinkhorn iterations or tolerance",
@@ -458,28 +275,13 @@ pub fn sparse_sinkhorn_with_tail<T: SinkhornScalar>(
     let mut iterations = options.max_iterations;
     for it in 0..options.max_iterations {
         // Row update; the row sums of the current iterate come for free.
-        let row_extra = extra_terms(
-            alpha + g[n],
-            tail.map(|t| {
-                block_tail_terms(
-                    &t.outside,
-                    &t.row_block,
-                    t.row_blocks,
-                    &g[..n],
-                    &t.col_block,
-                    t.col_blocks,
-                )
-            }),
-            m,
-        );
-        let (g_ref, extra) = (&g, &row_extra);
+        let (g_ref, tail) = (&g, alpha + g[n]);
         let row_errors: Vec<f64> = lse_rows[..m]
             .par_chunks_mut(ROWS_PER_JOB)
             .zip(f[..m].par_chunks(ROWS_PER_JOB))
             .enumerate()
             .map_init(Vec::new, |scratch, (job, (ls, fs))| {
-                let first = job * ROWS_PER_JOB;
-                row_lse(scores, first, g_ref, &extra[first..], fs, ls, scratch)
+                row_lse(scores, job * ROWS_PER_JOB, g_ref, tail, fs, ls, scratch)
             })
             .collect();
         lse_rows[m] = alpha + lse(g[..=n].iter().copied());
@@ -495,26 +297,13 @@ pub fn sparse_sinkhorn_with_tail<T: SinkhornScalar>(
         f[m] = log_n - lse_rows[m];
         // Column update: the maxima, then the shifted sums, scattered over the stored
         // entries; a fixed split of the rows, so the sums do not depend on the threads.
-        let col_extra = extra_terms(
-            alpha + f[m],
-            tail.zip(outside_t.as_ref()).map(|(t, ot)| {
-                block_tail_terms(
-                    ot,
-                    &t.col_block,
-                    t.col_blocks,
-                    &f[..m],
-                    &t.row_block,
-                    t.row_blocks,
-                )
-            }),
-            n,
-        );
+        let dust = alpha + f[m];
         let f_ref = &f;
         let parts: Vec<Vec<T>> = (0..COLUMN_PARTS)
             .into_par_iter()
             .map(|part| {
                 let rows = part * m / COLUMN_PARTS..(part + 1) * m / COLUMN_PARTS;
-                let mut cm = col_extra.clone();
+                let mut cm = vec![dust; n];
                 for i in rows {
                     let (cols, vals) = scores.row(i);
                     for (&j, &s) in cols.iter().zip(vals) {
@@ -526,7 +315,7 @@ pub fn sparse_sinkhorn_with_tail<T: SinkhornScalar>(
                 cm
             })
             .collect();
-        col_max.copy_from_slice(&col_extra);
+        col_max.fill(dust);
         for cm in &parts {
             for (c, x) in col_max.iter_mut().zip(cm) {
                 *c = c.max(*x);
@@ -542,8 +331,8 @@ pub fn sparse_sinkhorn_with_tail<T: SinkhornScalar>(
                 cs
             })
             .collect();
-        for ((cs, cm), e) in col_sum.iter_mut().zip(&col_max).zip(&col_extra) {
-            *cs = (*e - *cm).exp();
+        for (cs, cm) in col_sum.iter_mut().zip(&col_max) {
+            *cs = (dust - *cm).exp();
         }
         for part in &sums {
             for (c, x) in col_sum.iter_mut().zip(part) {
@@ -555,53 +344,12 @@ pub fn sparse_sinkhorn_with_tail<T: SinkhornScalar>(
         }
         g[n] = log_m - (alpha + lse(f.iter().copied()));
     }
-    let tails = tail.zip(outside_t.as_ref()).map(|(t, ot)| {
-        (
-            block_tail_terms(
-                &t.outside,
-                &t.row_block,
-                t.row_blocks,
-                &g[..n],
-                &t.col_block,
-                t.col_blocks,
-            ),
-            block_tail_terms(
-                ot,
-                &t.col_block,
-                t.col_blocks,
-                &f[..m],
-                &t.row_block,
-                t.row_blocks,
-            ),
-        )
-    });
-    plan_of(scores, tails, alpha, f, g, iterations)
-}
-
-/// Each entry's extra `logsumexp` term: the dustbin's `dust`, with the block tail's where
-/// there is one.
-fn extra_terms<T: SinkhornScalar>(dust: T, tail: Option<Vec<T>>, len: usize) -> Vec<T> {
-    match tail {
-        Some(t) => t.into_iter().map(|x| lse2(dust, x)).collect(),
-        None => vec![dust; len],
-    }
-}
-
-/// The transpose of a row-major `rows x cols` matrix.
-fn transposed_of<T: SinkhornScalar>(x: &[T], rows: usize, cols: usize) -> Vec<T> {
-    let mut out = vec![T::ZERO; x.len()];
-    for r in 0..rows {
-        for c in 0..cols {
-            out[c * rows + r] = x[r * cols + c];
-        }
-    }
-    out
+    plan_of(scores, alpha, f, g, iterations)
 }
 
 /// The plan from the duals, its marginal violation, and its finiteness check.
 fn plan_of<T: SinkhornScalar>(
     scores: &SparseScores<T>,
-    tails: Option<(Vec<T>, Vec<T>)>,
     alpha: T,
     f: Vec<T>,
     g: Vec<T>,
@@ -642,15 +390,6 @@ fn plan_of<T: SinkhornScalar>(
     }
     col_sums[n] += corner;
     row_sums[m] = dustbin_row.iter().fold(corner, |s, p| s + *p);
-    // The mass outside the pattern: exp(f_i + T_i) per row, exp(g_j + T'_j) per column.
-    if let Some((row_tails, col_tails)) = &tails {
-        for ((r, fi), t) in row_sums.iter_mut().zip(&f).zip(row_tails) {
-            *r += (*fi + *t).exp();
-        }
-        for ((c, gj), t) in col_sums.iter_mut().zip(&g).zip(col_tails) {
-            *c += (*gj + *t).exp();
-        }
-    }
     let mut a = vec![T::ONE; m + 1];
     a[m] = T::from_f64(n as f64);
     let mut b = vec![T::ONE; n + 1];
@@ -807,101 +546,6 @@ mod tests {
             assert_eq!(got, want, "threshold {threshold}");
             assert!(!got.is_empty());
         }
-    }
-
-    #[test]
-    fn a_block_tail_gives_the_dense_problem_with_block_scores_outside() {
-        let mut rng = ChaCha8Rng::seed_from_u64(44);
-        // 7 x 9 cells in blocks of 2 (partial last blocks): 4 x 5 block pairs.
-        let (m, n, side) = (7_usize, 9_usize, 2_usize);
-        let (mb, nb) = (m.div_ceil(side), n.div_ceil(side));
-        let kept: Vec<bool> = (0..mb * nb).map(|_| rng.random_bool(0.3)).collect();
-        let outside: Vec<f64> = kept
-            .iter()
-            .map(|&k| {
-                if k {
-                    f64::NEG_INFINITY
-                } else {
-                    rng.random_range(-2.0..1.0)
-                }
-            })
-            .collect();
-        let mut dense = vec![0.0; m * n];
-        let mut sparse = SparseScores {
-            rows: m,
-            cols: n,
-            row_offsets: vec![0],
-            col_indices: Vec::new(),
-            values: Vec::new(),
-        };
-        for i in 0..m {
-            for j in 0..n {
-                let block = (i / side) * nb + j / side;
-                if kept[block] {
-                    let s = rng.random_range(-3.0..3.0);
-                    dense[i * n + j] = s;
-                    sparse.col_indices.push(j as u32);
-                    sparse.values.push(s);
-                } else {
-                    dense[i * n + j] = outside[block];
-                }
-            }
-            sparse.row_offsets.push(sparse.values.len());
-        }
-        let tail = BlockTail {
-            row_block: (0..m).map(|i| (i / side) as u32).collect(),
-            col_block: (0..n).map(|j| (j / side) as u32).collect(),
-            row_blocks: mb,
-            col_blocks: nb,
-            outside,
-        };
-        for opts in [
-            SinkhornOptions::fixed(3),
-            SinkhornOptions::to_tolerance(1e-9, 300),
-        ] {
-            let got = sparse_sinkhorn_with_tail(&sparse, Some(&tail), 0.3, &opts).unwrap();
-            let want = sinkhorn_log(&SinkhornProblem::new(&dense, m, n, 0.3), &opts).unwrap();
-            for i in 0..m {
-                for k in sparse.row_offsets[i]..sparse.row_offsets[i + 1] {
-                    let j = sparse.col_indices[k] as usize;
-                    assert_relative_eq!(got.values[k], want.at(i, j), max_relative = 1e-9);
-                }
-                assert_relative_eq!(got.dustbin_col[i], want.at(i, n), max_relative = 1e-9);
-            }
-            for (j, p) in got.dustbin_row.iter().enumerate() {
-                assert_relative_eq!(*p, want.at(m, j), max_relative = 1e-9);
-            }
-            assert_relative_eq!(
-                got.marginal_error,
-                want.marginal_error,
-                max_relative = 1e-6,
-                epsilon = 1e-12
-            );
-            assert_eq!(got.iterations, want.iterations);
-        }
-        // Without the tail the plan differs: the tail's mass counts.
-        let plain = sparse_sinkhorn(&sparse, 0.3, &SinkhornOptions::fixed(3)).unwrap();
-        let with = sparse_sinkhorn_with_tail(&sparse, Some(&tail), 0.3, &SinkhornOptions::fixed(3))
-            .unwrap();
-        assert!(
-            plain
-                .values
-                .iter()
-                .zip(&with.values)
-                .any(|(x, y)| (x - y).abs() > 1e-3)
-        );
-        let mut bad = tail.clone();
-        bad.col_block[2] = nb as u32;
-        assert!(
-            sparse_sinkhorn_with_tail(&sparse, Some(&bad), 0.3, &SinkhornOptions::fixed(3))
-                .is_err()
-        );
-        let mut nan = tail.clone();
-        nan.outside[0] = f64::NAN;
-        assert!(
-            sparse_sinkhorn_with_tail(&sparse, Some(&nan), 0.3, &SinkhornOptions::fixed(3))
-                .is_err()
-        );
     }
 
     #[test]

@@ -4,7 +4,7 @@
 
 use anchorreg_matching::candidates::{BlockCandidates, DescriptorGrid, candidate_scores};
 use anchorreg_matching::similarity::similarity_scores;
-use anchorreg_matching::sinkhorn::sparse::{sparse_mutual_best, sparse_sinkhorn_with_tail};
+use anchorreg_matching::sinkhorn::sparse::{sparse_mutual_best, sparse_sinkhorn};
 use anchorreg_matching::sinkhorn::{
     SinkhornOptions, SinkhornProblem, sinkhorn_into_with_mutual_best,
 };
@@ -65,7 +65,7 @@ pub(super) fn coarse_matches(
                 height: h,
                 width: w,
             };
-            let candidates = candidate_scores(
+            let sparse = candidate_scores(
                 grid(frame_i),
                 grid(frame_j),
                 d,
@@ -76,11 +76,9 @@ pub(super) fn coarse_matches(
                 },
             )
             .map_err(RegisterError::matching("coarse candidates"))?;
-            // Outside the candidates the plan sees their blocks' mean scores.
-            let (sparse, tail) = (&candidates.scores, &candidates.tail);
-            let plan = sparse_sinkhorn_with_tail(sparse, Some(tail), dustbin as f32, &options)
+            let plan = sparse_sinkhorn(&sparse, dustbin as f32, &options)
                 .map_err(RegisterError::matching("coarse sparse sinkhorn"))?;
-            sparse_mutual_best(sparse, &plan, cfg.match_threshold)
+            sparse_mutual_best(&sparse, &plan, cfg.match_threshold)
         }
         None => {
             // Only the descriptors (2 x D x cells) cross to the host; the m x n scores
