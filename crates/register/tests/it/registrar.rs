@@ -296,3 +296,50 @@ fn features_computed_once_per_frame_give_the_pairwise_registration() {
         Err(RegisterError::Data { .. })
     ));
 }
+
+#[test]
+fn block_candidates_with_every_block_give_the_all_pairs_pose_and_few_stay_near_the_truth() {
+    // 128 x 128 input: a 32 x 32 coarse grid, 16 x 16 = 256 blocks of 2 x 2 cells.
+    let all_pairs = RegistrarConfig {
+        image_size: 128,
+        ..RegistrarConfig::default()
+    };
+    let mut registrar = anchorreg::default_model::registrar(all_pairs).unwrap();
+    let mut few_error = (0.0, 0.0);
+    for (source, target) in rendered_pairs() {
+        let truth = source.ground_truth_to(&target).unwrap();
+        registrar.set_config(all_pairs);
+        let exact = registrar.register(&source, &target).unwrap();
+        registrar.set_config(RegistrarConfig {
+            coarse_candidate_blocks: Some(256),
+            ..all_pairs
+        });
+        let every = registrar.register(&source, &target).unwrap();
+        // The sparse plan over every pair is the dense one up to f32 rounding.
+        let gap = pose_error(&every.t_ij, &exact.t_ij).unwrap();
+        assert!(
+            gap.rotation_deg < 1e-2 && gap.translation_cm < 1e-2,
+            "every block a candidate: {gap:?} from the all-pairs pose"
+        );
+        assert_eq!(every.correspondences.len(), exact.correspondences.len());
+        registrar.set_config(RegistrarConfig {
+            coarse_candidate_blocks: Some(16),
+            ..all_pairs
+        });
+        let few = registrar.register(&source, &target).unwrap();
+        assert_eq!(few.status, RegistrationStatus::Ok);
+        let e = pose_error(&few.t_ij, &truth).unwrap();
+        eprintln!(
+            "16 blocks: {:.3} deg {:.2} cm",
+            e.rotation_deg, e.translation_cm
+        );
+        few_error = (few_error.0 + e.rotation_deg, few_error.1 + e.translation_cm);
+    }
+    eprintln!("16 blocks, summed over the pairs: {few_error:?}");
+    // Measured: 1.10 deg / 5.85 cm summed (the all-pairs path: 1.20 / 6.19, the test
+    // above); held within 1.5 times that.
+    assert!(
+        few_error.0 < 1.7 && few_error.1 < 8.8,
+        "summed errors with 16 candidate blocks: {few_error:?}"
+    );
+}
