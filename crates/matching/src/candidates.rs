@@ -16,11 +16,10 @@
 //! ([`crate::sinkhorn::sparse`]). With 2 x 2 blocks and 16 per block, a 64 x 64 grid
 //! stores 2-4 % of the 4096^2 pairs.
 
+use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 use crate::MatchingError;
-use faer::{Accum, MatMut, MatRef, Par};
-
 use crate::similarity::transposed;
 use crate::sinkhorn::SinkhornScalar;
 use crate::sinkhorn::scalar::{dot, simd_kernel};

@@ -41,6 +41,10 @@ pub struct SparseScores<T> {
 
 impl<T: SinkhornScalar> SparseScores<T> {
     /// The stored entries of row `i` as `(columns, scores)`.
+    ///
+    /// # Panics
+    /// If `i` is not below `rows` or the offsets do not fit the entries (see
+    /// [`Self::check`]).
     pub fn row(&self, i: usize) -> (&[u32], &[T]) {
         let range = self.row_offsets[i]..self.row_offsets[i + 1];
         (&self.col_indices[range.clone()], &self.values[range])
@@ -416,11 +420,23 @@ fn plan_of<T: SinkhornScalar>(
 /// entry at least `threshold`, in row order: each row's first largest entry (in column
 /// order) whose column's first largest entry (in row order) is that row. The dustbin
 /// entries take no part, as in [`crate::hard_match::mutual_best_augmented`].
+///
+/// # Errors
+/// Those of [`SparseScores::check`], and [`MatchingError::ShapeMismatch`] for a plan with
+/// another number of stored entries.
 pub fn sparse_mutual_best<T: SinkhornScalar>(
     scores: &SparseScores<T>,
     plan: &SparsePlan<T>,
     threshold: f64,
-) -> MutualMatches {
+) -> Result<MutualMatches, MatchingError> {
+    scores.check()?;
+    if plan.values.len() != scores.values.len() {
+        return Err(MatchingError::ShapeMismatch {
+            what: "sparse plan for mutual best matches",
+            expected: format!("{} stored entries", scores.values.len()),
+            got: format!("{}", plan.values.len()),
+        });
+    }
     let mut col_best = vec![(T::NEG_INFINITY, usize::MAX); scores.cols];
     let mut row_best = vec![(T::NEG_INFINITY, usize::MAX); scores.rows];
     for (i, rb) in row_best.iter_mut().enumerate() {
@@ -435,12 +451,12 @@ pub fn sparse_mutual_best<T: SinkhornScalar>(
             }
         }
     }
-    row_best
+    Ok(row_best
         .iter()
         .enumerate()
         .filter(|&(i, &(p, j))| j != usize::MAX && p.to_f64() >= threshold && col_best[j].1 == i)
         .map(|(i, &(p, j))| (i, j, p.to_f64()))
-        .collect()
+        .collect())
 }
 
 #[cfg(test)]
@@ -530,7 +546,7 @@ mod tests {
             .map(|(i, j)| full.at(i, j))
             .collect();
         for threshold in [0.0, 0.2] {
-            let got = sparse_mutual_best(&sparse, &plan, threshold);
+            let got = sparse_mutual_best(&sparse, &plan, threshold).unwrap();
             let want = crate::hard_match::from_plan(
                 &inner,
                 m,
@@ -546,6 +562,13 @@ mod tests {
             assert_eq!(got, want, "threshold {threshold}");
             assert!(!got.is_empty());
         }
+        // A plan of another pattern is refused, not read out of bounds.
+        let mut other = plan.clone();
+        other.values.pop();
+        assert!(matches!(
+            sparse_mutual_best(&sparse, &other, 0.0),
+            Err(MatchingError::ShapeMismatch { .. })
+        ));
     }
 
     #[test]

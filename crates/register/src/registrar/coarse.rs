@@ -79,6 +79,7 @@ pub(super) fn coarse_matches(
             let plan = sparse_sinkhorn(&sparse, dustbin as f32, &options)
                 .map_err(RegisterError::matching("coarse sparse sinkhorn"))?;
             sparse_mutual_best(&sparse, &plan, cfg.match_threshold)
+                .map_err(RegisterError::matching("coarse sparse mutual best"))?
         }
         None => {
             // Only the descriptors (2 x D x cells) cross to the host; the m x n scores
