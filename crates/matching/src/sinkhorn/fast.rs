@@ -541,7 +541,7 @@ struct State<'a, T> {
 }
 
 /// Sums per-chunk accumulators (`partials`, chunks of `out.len()`) into `out`, in chunk order.
-fn sum_of_partials<T: SinkhornScalar>(partials: &[T], out: &mut [T]) {
+pub(super) fn sum_of_partials<T: SinkhornScalar>(partials: &[T], out: &mut [T]) {
     let c = out.len();
     out.copy_from_slice(&partials[..c]);
     for p in partials.chunks(c).skip(1) {
@@ -550,7 +550,7 @@ fn sum_of_partials<T: SinkhornScalar>(partials: &[T], out: &mut [T]) {
 }
 
 /// Element-wise maximum over per-chunk accumulators of length `c`.
-fn max_of_partials<T: SinkhornScalar>(partials: &[T], c: usize) -> Vec<T> {
+pub(super) fn max_of_partials<T: SinkhornScalar>(partials: &[T], c: usize) -> Vec<T> {
     let mut out = partials[..c].to_vec();
     for p in partials.chunks(c).skip(1) {
         for (mj, pj) in out.iter_mut().zip(p) {

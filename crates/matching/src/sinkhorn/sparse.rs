@@ -18,7 +18,7 @@
 
 use rayon::prelude::*;
 
-use super::fast::MutualMatches;
+use super::fast::{MutualMatches, max_of_partials, sum_of_partials};
 use super::scalar::{max_of, simd_kernel, sum_of};
 use super::{SinkhornOptions, SinkhornScalar, marginal_violation};
 use crate::error::MatchingError;
@@ -274,7 +274,6 @@ pub fn sparse_sinkhorn<T: SinkhornScalar>(
     let mut f = vec![T::ZERO; m + 1];
     let mut g = vec![T::ZERO; n + 1];
     let mut lse_rows = vec![T::ZERO; m + 1];
-    let mut col_max = vec![T::NEG_INFINITY; n];
     let mut col_sum = vec![T::ZERO; n];
     let mut iterations = options.max_iterations;
     for it in 0..options.max_iterations {
@@ -303,12 +302,12 @@ pub fn sparse_sinkhorn<T: SinkhornScalar>(
         // entries; a fixed split of the rows, so the sums do not depend on the threads.
         let dust = alpha + f[m];
         let f_ref = &f;
-        let parts: Vec<Vec<T>> = (0..COLUMN_PARTS)
-            .into_par_iter()
-            .map(|part| {
-                let rows = part * m / COLUMN_PARTS..(part + 1) * m / COLUMN_PARTS;
-                let mut cm = vec![dust; n];
-                for i in rows {
+        let mut partials = vec![dust; COLUMN_PARTS * n];
+        partials
+            .par_chunks_mut(n)
+            .enumerate()
+            .for_each(|(part, cm)| {
+                for i in part * m / COLUMN_PARTS..(part + 1) * m / COLUMN_PARTS {
                     let (cols, vals) = scores.row(i);
                     for (&j, &s) in cols.iter().zip(vals) {
                         let x = s + f_ref[i];
@@ -316,32 +315,20 @@ pub fn sparse_sinkhorn<T: SinkhornScalar>(
                         *c = if x > *c { x } else { *c };
                     }
                 }
-                cm
-            })
-            .collect();
-        col_max.fill(dust);
-        for cm in &parts {
-            for (c, x) in col_max.iter_mut().zip(cm) {
-                *c = c.max(*x);
-            }
-        }
+            });
+        let col_max = max_of_partials(&partials, n);
         let col_max_ref = &col_max;
-        let sums: Vec<Vec<T>> = (0..COLUMN_PARTS)
-            .into_par_iter()
-            .map_init(Vec::new, |scratch, part| {
+        partials
+            .par_chunks_mut(n)
+            .enumerate()
+            .for_each_init(Vec::new, |scratch, (part, cs)| {
                 let rows = part * m / COLUMN_PARTS..(part + 1) * m / COLUMN_PARTS;
-                let mut cs = vec![T::ZERO; n];
-                column_sums(scores, rows, f_ref, col_max_ref, &mut cs, scratch);
-                cs
-            })
-            .collect();
+                cs.fill(T::ZERO);
+                column_sums(scores, rows, f_ref, col_max_ref, cs, scratch);
+            });
+        sum_of_partials(&partials, &mut col_sum);
         for (cs, cm) in col_sum.iter_mut().zip(&col_max) {
-            *cs = (dust - *cm).exp();
-        }
-        for part in &sums {
-            for (c, x) in col_sum.iter_mut().zip(part) {
-                *c += *x;
-            }
+            *cs += (dust - *cm).exp();
         }
         for j in 0..n {
             g[j] = -(col_max[j] + col_sum[j].ln());
