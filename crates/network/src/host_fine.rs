@@ -22,28 +22,35 @@
 //! side of each frame runs on its own core, then each frame's pixels are split between the
 //! cores. Equal to the tensor path up to `f32` rounding.
 
-use std::cell::RefCell;
 use std::ops::{Deref, DerefMut};
+use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use anchorreg_matching::sinkhorn::SinkhornScalar;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
+use crate::distance_rows::distance_rows;
 use crate::embedding::frame_mean_distance;
 use crate::key_sums::{bilinear_taps, frame_key_sums, source_taps};
 
-/// Buffers a thread keeps for its next calls.
-const POOL_BUFFERS: usize = 32;
+/// Buffers kept for the next calls.
+const POOL_BUFFERS: usize = 64;
 
-thread_local! {
-    /// This thread's buffers of earlier calls: a pair allocates about 12 MB at 128 x 128
-    /// input, which fresh allocations would zero (or fault in) on every call.
-    static POOL: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
+/// The buffers of earlier calls: a pair allocates about 12 MB at 128 x 128 input (48 MB at
+/// 256 x 256), which fresh allocations would fault in on every call. One pool for all
+/// threads: the key side of each frame runs on a worker, but its buffers are dropped by the
+/// caller, so a pool per thread never gave them back to the workers (each faulted in an
+/// 8 MB block per frame and pair, 9-12 ms at 256 x 256).
+static POOL: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
+
+/// The pool, also after a panic elsewhere while it was held (it holds plain buffers).
+fn pool() -> MutexGuard<'static, Vec<Vec<f32>>> {
+    POOL.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
-/// `len` values from the calling thread's pool, of stale contents: every user here writes
-/// all of them before reading. Returned to the pool of the thread that drops it.
+/// `len` values from the pool, of stale contents: every user here writes all of them
+/// before reading. Returned to the pool when dropped.
 pub(crate) struct Scratch {
     buffer: Vec<f32>,
     len: usize,
@@ -51,19 +58,16 @@ pub(crate) struct Scratch {
 
 /// A [`Scratch`] of `len` values: the smallest pooled buffer that holds them, or a new one.
 fn scratch(len: usize) -> Scratch {
-    let pooled = POOL
-        .try_with(|pool| {
-            let mut pool = pool.borrow_mut();
-            let best = pool
-                .iter()
-                .enumerate()
-                .filter(|(_, b)| b.len() >= len)
-                .min_by_key(|(_, b)| b.len())
-                .map(|(i, _)| i);
-            best.map(|i| pool.swap_remove(i))
-        })
-        .ok()
-        .flatten();
+    let pooled = {
+        let mut pool = pool();
+        let best = pool
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.len() >= len)
+            .min_by_key(|(_, b)| b.len())
+            .map(|(i, _)| i);
+        best.map(|i| pool.swap_remove(i))
+    };
     Scratch {
         buffer: pooled.unwrap_or_else(|| vec![0.0; len]),
         len,
@@ -86,13 +90,10 @@ impl DerefMut for Scratch {
 impl Drop for Scratch {
     fn drop(&mut self) {
         let buffer = std::mem::take(&mut self.buffer);
-        // A thread being torn down keeps nothing.
-        let _ = POOL.try_with(|pool| {
-            let mut pool = pool.borrow_mut();
-            if pool.len() < POOL_BUFFERS {
-                pool.push(buffer);
-            }
-        });
+        let mut pool = pool();
+        if pool.len() < POOL_BUFFERS {
+            pool.push(buffer);
+        }
     }
 }
 
@@ -282,11 +283,8 @@ fn frame_attention(
             for (k, v) in keep.iter_mut().zip(g.point_valid) {
                 *k = if has_anchor { *v } else { 0.0 };
             }
-            let e = weights.embedding;
-            let mut encoding = scratch(length * e);
-            sinusoidal_rows(&scaled, &keep, &mut encoding, e);
             let mut r = scratch(length * c);
-            product(&encoding, w_r, length, e, c, &mut r);
+            distance_rows(&scaled, &keep, w_r, weights.embedding, c, &mut r);
             Some(r)
         }
         _ => None,
@@ -472,106 +470,25 @@ anchorreg_matching::simd_kernel! {
     }
 }
 
-anchorreg_matching::simd_kernel! {
-    /// The sinusoidal encoding ([`crate::embedding::sinusoidal_encoding`]) of `scaled`
-    /// weighted by `keep`: `[L, e]` rows, sine and cosine of `scaled * omega_i` interleaved,
-    /// `omega_i = 10000^(-2i/e)`.
-    fn sinusoidal_rows<T: SinkhornScalar>(scaled: &[T], keep: &[T], out: &mut [T], e: usize) -> () {
-        let half = e / 2;
-        // The frequencies as libtorch's `exp(i * (-2 ln 10000 / e))` forms them in f32.
-        let step = (-2.0 * 10000f64.ln() / e as f64) as f32;
-        let omega: Vec<f64> = (0..half)
-            .map(|i| f64::from((i as f32 * step).exp()))
-            .collect();
-        let mut angles = vec![0.0f64; half];
-        let mut sines = vec![0.0f64; half];
-        let mut cosines = vec![0.0f64; half];
-        for ((x, k), row) in scaled.iter().zip(keep).zip(out.chunks_exact_mut(e)) {
-            // The angle is formed in f32 as the tensor path forms it.
-            let x = x.to_f64() as f32;
-            for (a, o) in angles.iter_mut().zip(&omega) {
-                *a = f64::from(x * *o as f32);
-            }
-            sin_cos(&angles, &mut sines, &mut cosines);
-            let k = k.to_f64();
-            for (pair, (s, co)) in row.chunks_exact_mut(2).zip(sines.iter().zip(&cosines)) {
-                pair[0] = T::from_f64(s * k);
-                pair[1] = T::from_f64(co * k);
-            }
-        }
-    }
-}
-
-/// `sin` and `cos` of every angle, branch-free so that it vectorizes: `x = j pi/2 + r` with
-/// `j` rounded to the nearest integer (Cody-Waite in two parts, exact for `|j| < 2^20`),
-/// Taylor polynomials on `|r| <= pi/4` (truncation below `1e-11`), the quadrant `j mod 4`
-/// choosing and signing them. Angles beyond `2^20` take the standard library's.
-#[inline(always)]
-pub(crate) fn sin_cos(angles: &[f64], sines: &mut [f64], cosines: &mut [f64]) {
-    const TWO_OVER_PI: f64 = std::f64::consts::FRAC_2_PI;
-    // pi/2 = PIO2_HI + PIO2_LO with PIO2_HI's low 33 bits zero: j * PIO2_HI is exact.
-    const PIO2_HI: f64 = 1.570_796_326_734_125_6;
-    const PIO2_LO: f64 = 6.077_100_506_506_192e-11;
-    const SHIFT: f64 = 6_755_399_441_055_744.0;
-    const LIMIT: f64 = 1_048_576.0;
-    for ((x, s), c) in angles.iter().zip(sines.iter_mut()).zip(cosines.iter_mut()) {
-        let x = *x;
-        let j = (x * TWO_OVER_PI + SHIFT) - SHIFT;
-        let r = (x - j * PIO2_HI) - j * PIO2_LO;
-        let r2 = r * r;
-        let sin_r = r
-            * (1.0
-                + r2 * (-1.0 / 6.0
-                    + r2 * (1.0 / 120.0
-                        + r2 * (-1.0 / 5_040.0
-                            + r2 * (1.0 / 362_880.0 + r2 * (-1.0 / 39_916_800.0))))));
-        let cos_r = 1.0
-            + r2 * (-0.5
-                + r2 * (1.0 / 24.0
-                    + r2 * (-1.0 / 720.0
-                        + r2 * (1.0 / 40_320.0
-                            + r2 * (-1.0 / 3_628_800.0 + r2 * (1.0 / 479_001_600.0))))));
-        // quadrant = j mod 4 in 0..4, as a float.
-        let quadrant = j - 4.0 * (j * 0.25).floor();
-        let odd = quadrant == 1.0 || quadrant == 3.0;
-        let (sin_abs, cos_abs) = if odd { (cos_r, sin_r) } else { (sin_r, cos_r) };
-        *s = if quadrant >= 2.0 { -sin_abs } else { sin_abs };
-        *c = if quadrant == 1.0 || quadrant == 2.0 {
-            -cos_abs
-        } else {
-            cos_abs
-        };
-    }
-    for ((x, s), c) in angles.iter().zip(sines.iter_mut()).zip(cosines.iter_mut()) {
-        if x.abs() >= LIMIT || !x.is_finite() {
-            (*s, *c) = x.sin_cos();
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn sin_cos_equal_the_standard_library_in_every_quadrant() {
-        let mut angles: Vec<f64> = (-4000..=4000).map(|i| f64::from(i) * 0.0173).collect();
-        // Quadrant boundaries, the fallback above 2^20, zero and a NaN.
-        for k in -9..=9 {
-            let edge = f64::from(k) * std::f64::consts::FRAC_PI_4;
-            angles.extend([edge, edge + 1e-9, edge - 1e-9]);
-        }
-        angles.extend([1e7, -3.5e6, 0.0, f64::NAN, 123.456, 59.9]);
-        let (mut s, mut c) = (vec![0.0; angles.len()], vec![0.0; angles.len()]);
-        sin_cos(&angles, &mut s, &mut c);
-        for ((x, s), c) in angles.iter().zip(&s).zip(&c) {
-            if x.is_nan() {
-                assert!(s.is_nan() && c.is_nan());
-                continue;
-            }
-            let (es, ec) = x.sin_cos();
-            assert!((s - es).abs() < 1e-10, "sin {x}: {s} vs {es}");
-            assert!((c - ec).abs() < 1e-10, "cos {x}: {c} vs {ec}");
-        }
+    fn a_buffer_dropped_by_another_thread_serves_the_next_call_of_any_thread() {
+        // A length no other test asks for (the pool is shared by the tests' threads), and
+        // a mark that a fresh (zeroed) allocation cannot carry.
+        let len = 3_000_017;
+        let mut first = std::thread::spawn(move || scratch(len)).join().unwrap();
+        first[len - 1] = 7.5;
+        // Dropped here, on the caller, as the key side's buffers are.
+        drop(first);
+        let reused = std::thread::spawn(move || {
+            let buffer = scratch(len - 5);
+            buffer.buffer.get(len - 1).copied()
+        })
+        .join()
+        .unwrap();
+        assert_eq!(reused, Some(7.5));
     }
 }

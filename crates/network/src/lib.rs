@@ -31,6 +31,7 @@ pub mod backbone;
 pub mod checkpoint;
 pub mod config;
 pub mod device;
+mod distance_rows;
 pub mod embedding;
 pub mod error;
 pub mod gru;
