@@ -35,6 +35,7 @@ mod distance_rows;
 pub mod embedding;
 pub mod error;
 pub mod gru;
+mod host_coarse;
 mod host_fine;
 mod key_sums;
 pub mod model;

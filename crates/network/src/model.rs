@@ -18,7 +18,7 @@ use crate::config::{FEATURE_CHANNELS, NetworkConfig};
 use crate::embedding::{AnchorGeometry, FlatGeometry, distance_embedding};
 use crate::gru::{PoseGru, pose_gru};
 use crate::scalars::{LearnedScalars, learned_scalars};
-use crate::tensor_util::{ensure_float, ensure_shape};
+use crate::tensor_util::{ensure_float, ensure_shape, tracks_gradient};
 use crate::{NetworkError, Result};
 
 /// The outputs of [`FeatureNetwork::forward_t`].
@@ -55,7 +55,7 @@ pub struct FeatureNetwork {
     pub(crate) initialization: Initialization,
     backbone: ResNetStem,
     pub(crate) attention: AnchorAttention,
-    coarse_head: Option<nn::Linear>,
+    pub(crate) coarse_head: Option<nn::Linear>,
     pub(crate) fine_head: Option<nn::Linear>,
     pose_gru: PoseGru,
     scalars: LearnedScalars,
@@ -350,7 +350,7 @@ impl FeatureNetwork {
     }
 
     /// The head and L2 normalisation over channels of an `[N, C, h, w]` map.
-    fn describe(head: Option<&nn::Linear>, map: &Tensor) -> Tensor {
+    pub(crate) fn describe(head: Option<&nn::Linear>, map: &Tensor) -> Tensor {
         let projected = match head {
             Some(head) => head
                 .forward(&map.permute([0, 2, 3, 1]))
@@ -375,7 +375,34 @@ impl FeatureNetwork {
             &[None, Some(FEATURE_CHANNELS), None, None],
         )?;
         let map = features.to_device(self.device()).to_kind(Kind::Float);
+        if let Some(host) = Self::describe_on_host(self.coarse_head.as_ref(), &map) {
+            return Ok(host);
+        }
         Ok(Self::describe(self.coarse_head.as_ref(), &map))
+    }
+
+    /// [`Self::describe`] on the host ([`crate::host_coarse`]) where nothing asks for a
+    /// gradient, the map lives on the CPU and the head is a bias-free projection; `None`
+    /// otherwise.
+    pub(crate) fn describe_on_host(head: Option<&nn::Linear>, map: &Tensor) -> Option<Tensor> {
+        let head = head.filter(|head| head.bs.is_none())?;
+        if map.device() != Device::Cpu
+            || head.ws.device() != Device::Cpu
+            || tracks_gradient(map)
+            || tracks_gradient(&head.ws)
+        {
+            return None;
+        }
+        let size = map.size();
+        let [n, c, h, w] = <[i64; 4]>::try_from(size.as_slice()).ok()?;
+        let d = head.ws.size()[0];
+        let read =
+            |t: &Tensor| Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view([-1]));
+        let (features, weight) = (read(map).ok()?, read(&head.ws).ok()?);
+        let [frames, c_, d_, cells] = [n, c, d, h * w].map(|v| usize::try_from(v).unwrap_or(0));
+        let out =
+            crate::host_coarse::coarse_descriptors(&features, &weight, frames, c_, d_, cells)?;
+        Some(Tensor::from_slice(&out).view([n, d, h, w]))
     }
 
     /// Descriptors of `Z_i` (`[N, 128, h, w]`, or window maps `[N, K, 128, w, w]`) for the

@@ -33,7 +33,7 @@ use crate::host_fine::{
 };
 use crate::key_sums::{FrameKeys, bilinear_taps, key_sums, source_taps};
 use crate::model::FeatureNetwork;
-use crate::tensor_util::ensure_shape;
+use crate::tensor_util::{ensure_shape, tracks_gradient};
 use crate::{NetworkError, Result};
 
 /// Rows `[P, C]` of the upsampled map `B f` at flat pixels `pixels` of the `2h x 2w` grid,
@@ -327,14 +327,10 @@ impl FeatureNetwork {
     ) -> Result<Option<Vec<Tensor>>> {
         let attention = &self.attention;
         let device = self.device();
-        // An op's result tracks a gradient unless gradients are off or nothing needs one (a
-        // view of a variable reports its own flag even then: multiply).
-        let tracked =
-            |t: &Tensor| t.numel() > 0 && (t.flatten(0, -1).narrow(0, 0, 1) * 1.0).requires_grad();
         if device != tch::Device::Cpu
             || features.device() != tch::Device::Cpu
-            || tracked(features)
-            || tracked(&attention.query.ws)
+            || tracks_gradient(features)
+            || tracks_gradient(&attention.query.ws)
         {
             return Ok(None);
         }

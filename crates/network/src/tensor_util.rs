@@ -27,6 +27,12 @@ pub(crate) fn ensure_finite(t: &Tensor, name: &'static str) -> Result<()> {
     }
 }
 
+/// Whether an op on `t` would track a gradient: unless gradients are off or nothing needs
+/// one (a view of a variable reports its own flag even then, so an op is tried on one entry).
+pub(crate) fn tracks_gradient(t: &Tensor) -> bool {
+    t.numel() > 0 && (t.flatten(0, -1).narrow(0, 0, 1) * 1.0).requires_grad()
+}
+
 /// Errors unless `t`'s shape equals `expected`, where `None` matches any extent.
 pub(crate) fn ensure_shape(t: &Tensor, name: &'static str, expected: &[Option<i64>]) -> Result<()> {
     let size = t.size();
