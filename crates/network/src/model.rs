@@ -399,9 +399,11 @@ impl FeatureNetwork {
         let read =
             |t: &Tensor| Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view([-1]));
         let (features, weight) = (read(map).ok()?, read(&head.ws).ok()?);
-        let [frames, c_, d_, cells] = [n, c, d, h * w].map(|v| usize::try_from(v).unwrap_or(0));
-        let out =
-            crate::host_coarse::coarse_descriptors(&features, &weight, frames, c_, d_, cells)?;
+        let [frames, channels, dim, cells] =
+            [n, c, d, h * w].map(|v| usize::try_from(v).unwrap_or(0));
+        let out = crate::host_coarse::coarse_descriptors(
+            &features, &weight, frames, channels, dim, cells,
+        )?;
         Some(Tensor::from_slice(&out).view([n, d, h, w]))
     }
 
