@@ -25,8 +25,8 @@
 //! product runs.
 
 use anchorreg_matching::sinkhorn::SinkhornScalar;
-use faer::linalg::matmul::matmul;
-use faer::{Accum, MatMut, MatRef, Par};
+
+use crate::host_fine::product;
 
 /// Nodes per unit of `x` (`1 / h`, a power of two: the nodes and `(x - x_0) / h` are exact).
 const NODES_PER_UNIT: f64 = 16.0;
@@ -120,18 +120,6 @@ fn direct_rows(scaled: &[f32], keep: &[f32], w_r: &[f32], e: usize, c: usize, ou
     let mut encoding = vec![0.0f32; scaled.len() * e];
     sinusoidal_rows(scaled, keep, &mut encoding, e);
     product(&encoding, w_r, scaled.len(), e, c, out);
-}
-
-/// `out = a b` for row-major `a` (`m x k`) and `b` (`k x n`), one thread.
-fn product(a: &[f32], b: &[f32], m: usize, k: usize, n: usize, out: &mut [f32]) {
-    matmul(
-        MatMut::from_row_major_slice_mut(out, m, n),
-        Accum::Replace,
-        MatRef::from_row_major_slice(a, m, k),
-        MatRef::from_row_major_slice(b, k, n),
-        1.0f32,
-        Par::Seq,
-    );
 }
 
 anchorreg_matching::simd_kernel! {

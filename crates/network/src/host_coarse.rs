@@ -13,9 +13,9 @@
 //! Equal to the tensor path up to `f32` rounding.
 
 use anchorreg_matching::sinkhorn::SinkhornScalar;
-use faer::linalg::matmul::matmul;
-use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
+
+use crate::host_fine::product;
 
 /// `[N, D, cells]` descriptors of `frames` frames of channel-major `[C, cells]` features
 /// under the row-major `[D, C]` head `weight`; `None` where a slice does not fit the sizes.
@@ -34,14 +34,7 @@ pub(crate) fn coarse_descriptors(
     out.par_chunks_mut(d * cells)
         .zip(features.par_chunks(c * cells))
         .for_each(|(out, features)| {
-            matmul(
-                MatMut::from_row_major_slice_mut(out, d, cells),
-                Accum::Replace,
-                MatRef::from_row_major_slice(weight, d, c),
-                MatRef::from_row_major_slice(features, c, cells),
-                1.0f32,
-                Par::Seq,
-            );
+            product(weight, features, d, c, cells, out);
             unit_columns(out, cells);
         });
     Some(out)

@@ -234,7 +234,7 @@ enum Projection<'a> {
 }
 
 /// `out = a b` for row-major `a` (`m x k`) and `b` (`k x n`), one thread.
-fn product(a: &[f32], b: &[f32], m: usize, k: usize, n: usize, out: &mut [f32]) {
+pub(crate) fn product(a: &[f32], b: &[f32], m: usize, k: usize, n: usize, out: &mut [f32]) {
     matmul(
         MatMut::from_row_major_slice_mut(out, m, n),
         Accum::Replace,
