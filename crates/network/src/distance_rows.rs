@@ -14,7 +14,8 @@
 //! ```text
 //! g(x) ~ h00(t) g_k + h10(t) h g'_k + h01(t) g_{k+1} + h11(t) h g'_{k+1}
 //! h00 = (1 + 2t)(1 - t)^2,  h10 = t (1 - t)^2,  h01 = t^2 (3 - 2t),  h11 = t^2 (t - 1)
-//! |error_c| <= h^4 / 384 max|g_c|,  |g_c| <= sum_i omega_i^4 (|W_R[c, 2i]| + |W_R[c, 2i+1]|)
+//! |error_c| <= h^4 / 384 max|g_c''''|
+//! |g_c''''| <= sum_i omega_i^4 (|W_R[c, 2i]| + |W_R[c, 2i+1]|)
 //! ```
 //!
 //! With `h = 1/16` and `omega_i <= 1` (`sum_i omega_i^4 < 1.5` at `e = 64`) the bound is
